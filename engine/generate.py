@@ -1,0 +1,71 @@
+"""`dancer generate`: a dance to an audio file, offline, as fast as the model steps.
+
+The same Engine step as `dancer run` (model, sampler, prime, bad-output handling), fed the file's
+features aligned to the frames exactly as the live loop sees them (`align_to_frames`), with no
+clock. Writes MOTION.npy, float32 (T, 22, 3) metres, T = floor(duration * 30), and the features
+each frame used next to it as MOTION.features.npy, float32 (T, 3).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from engine.errors import UsageError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--model", help="ONNX model (default: the shipped models/default.onnx)")
+    a("--audio", required=True, help="audio FILE to dance to")
+    a("--out", required=True, metavar="MOTION.npy", help="output motion (T, 22, 3) float32 metres")
+    a("--mode", choices=("generate", "follow"), default="generate")
+    a("--prime", metavar="FILE.npy", help="priming motion (T, 22, 3) or (T, 66) metres (default: the model's)")
+    a("--seed", type=int, default=0)
+    a("--temperature", type=float, default=1.0)
+    a("--sigma-temperature", type=float, default=1.0)
+    a("--threads", type=int, default=1)
+
+
+def generate(model, audio: np.ndarray, sample_rate: int, mode: str = "generate", seed: int = 0,
+             temperature: float = 1.0, sigma_temperature: float = 1.0, prime=None, progress: bool = False):
+    """-> (motion (T, 22, 3) float32 metres, features (T, 3) float32 as used per frame)."""
+    from engine import features, sampler as sampler_mod
+    from engine.loop import FPS, Engine
+
+    feats = features.extract(audio, sample_rate)
+    n_frames = int(len(audio) * FPS // sample_rate)
+    aligned = features.align_to_frames(feats, n_frames)
+    engine = Engine(model, sampler_mod.MixtureSampler(seed=seed), mode=mode, temperature=temperature,
+                    sigma_temperature=sigma_temperature, prime=prime)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n_frames, unit="frame", desc="generate", leave=False)
+    poses = engine.run_offline(aligned, progress=bar)
+    if bar is not None:
+        bar.close()
+    return poses.reshape(-1, 22, 3), aligned.astype(np.float32)
+
+
+def main(args: argparse.Namespace) -> int:
+    from engine.audio_io import load_audio
+    from engine.model import DancerModel
+    from engine.run import default_model_path, load_prime
+
+    if not args.temperature > 0 or not args.sigma_temperature >= 0:
+        raise UsageError("--temperature must be > 0 and --sigma-temperature >= 0")
+    out = args.out if args.out.endswith(".npy") else args.out + ".npy"
+    prime = load_prime(args.prime) if args.prime else None
+    model = DancerModel(args.model or default_model_path(), threads=args.threads)
+    audio, sr = load_audio(args.audio)
+    motion, feats = generate(model, audio, sr, mode=args.mode, seed=args.seed, temperature=args.temperature,
+                             sigma_temperature=args.sigma_temperature, prime=prime, progress=True)
+    try:
+        np.save(out, motion)
+        np.save(out[:-4] + ".features.npy", feats)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write ({exc.strerror})") from None
+    print(f"wrote {out} ({len(motion)} frames, {len(motion) / 30:.1f} s) and {out[:-4]}.features.npy")
+    return 0

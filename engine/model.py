@@ -1,0 +1,259 @@
+"""The engine's model runner: an onnxruntime session on the contract's single-step graph.
+
+One `DancerModel` owns the session, the checked metadata and the LSTM state. Per step it copies
+the frame into a bound input buffer and runs with IOBinding into pre-allocated numpy outputs, so
+a step allocates nothing on the Python side. The state is double-buffered: the `h*_out`/`c*_out`
+of one step are bound as the `h*`/`c*` inputs of the next by swapping between two prepared
+bindings. The buffers live as attributes of the model for as long as the bindings do (onnxruntime
+keeps raw pointers; a garbage-collected buffer crashed it, docs/performance-notes.md).
+
+Never imports torch: a live daemon needs only onnxruntime and numpy.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from engine.errors import UsageError
+from engine.normalise import apply_feature_norm, check_feature_norm, pose_to_unit, unit_to_pose
+
+POSE_DIM = 66  # 22 joints x (x, y, z)
+METADATA_KEY = "dancer"
+FORMAT_VERSION = 1
+REQUIRED_META = ("format_version", "fps", "joints", "features", "feature_norm", "pose_min", "pose_max",
+                 "hidden", "mixtures", "sample_rate", "dataset")
+OUTPUTS_HEAD = ("pi_logits", "mu", "sigma")
+
+
+class ModelError(UsageError):
+    """The model file is unusable; the message names the file and what is wrong."""
+
+
+def state_names(n_layers: int) -> list[str]:
+    """['h0', 'c0', 'h1', 'c1', ...] in the graph's input order."""
+    return [f"{kind}{layer}" for layer in range(n_layers) for kind in ("h", "c")]
+
+
+def read_metadata(path: str) -> dict:
+    """The `dancer` metadata JSON of an ONNX file, via onnxruntime (no onnx package needed)."""
+    return DancerModel(path).meta
+
+
+class DancerModel:
+    """onnxruntime session + checked metadata + LSTM state for `batch` dancers.
+
+    threads: intra-op threads (1 is fastest at the 30 Hz cadence, docs/performance-notes.md).
+    spin: let onnxruntime's intra-op workers spin between calls (only matters with threads > 1).
+    """
+
+    def __init__(self, path: str | os.PathLike, threads: int = 1, batch: int = 1, spin: bool = False,
+                 optimise: bool = True):
+        import onnxruntime as ort  # deferred: `dancer --help` must not pay for it
+
+        self.path = str(path)
+        if not os.path.isfile(self.path):
+            raise ModelError(f"{self.path}: no such model file")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = (ort.GraphOptimizationLevel.ORT_ENABLE_ALL if optimise
+                                         else ort.GraphOptimizationLevel.ORT_DISABLE_ALL)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+        opts.log_severity_level = 3  # errors only: warnings about unused initialisers are noise here
+        try:
+            self.session = ort.InferenceSession(self.path, sess_options=opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own pybind types (InvalidProtobuf, Fail, ...)
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ModelError(f"{self.path}: not a readable ONNX model ({first[:200]})") from None
+        self.threads = int(threads)
+        self.meta = self._read_meta()
+        self._check_meta()
+        self._check_graph()
+        self._ort = ort
+        self.batch = 0
+        self.reset(batch=batch)
+
+    # ----- metadata ---------------------------------------------------------------------------
+
+    def _fail(self, what: str) -> ModelError:
+        return ModelError(f"{self.path}: {what}")
+
+    def _read_meta(self) -> dict:
+        props = self.session.get_modelmeta().custom_metadata_map
+        if METADATA_KEY not in props:
+            raise self._fail(f"no {METADATA_KEY!r} metadata (not exported by `dancer export`?)")
+        try:
+            meta = json.loads(props[METADATA_KEY])
+        except json.JSONDecodeError as exc:
+            raise self._fail(f"{METADATA_KEY!r} metadata is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise self._fail(f"{METADATA_KEY!r} metadata must be a JSON object")
+        return meta
+
+    def _check_meta(self) -> None:
+        meta = self.meta
+        missing = [key for key in REQUIRED_META if key not in meta]
+        if missing:
+            raise self._fail(f"metadata lacks {', '.join(missing)}")
+        if meta["format_version"] != FORMAT_VERSION:
+            raise self._fail(f"metadata format_version {meta['format_version']!r}, this engine reads {FORMAT_VERSION}")
+        hidden = meta["hidden"]
+        if not (isinstance(hidden, list) and hidden and all(isinstance(h, int) and h > 0 for h in hidden)):
+            raise self._fail(f"metadata hidden must be a list of positive layer sizes, got {hidden!r}")
+        if not (isinstance(meta["mixtures"], int) and meta["mixtures"] > 0):
+            raise self._fail(f"metadata mixtures must be a positive integer, got {meta['mixtures']!r}")
+        if not (isinstance(meta["features"], list) and meta["features"]):
+            raise self._fail("metadata features must be a non-empty list of names")
+        if not (isinstance(meta["joints"], list) and len(meta["joints"]) * 3 == POSE_DIM):
+            raise self._fail(f"metadata joints must list {POSE_DIM // 3} names")
+        self.hidden = list(hidden)
+        self.mixtures = int(meta["mixtures"])
+        self.n_features = len(meta["features"])
+        self.fps = meta["fps"]
+        self.sample_rate = meta["sample_rate"]
+        self.joints = list(meta["joints"])
+        self.features = list(meta["features"])
+        try:
+            check_feature_norm(meta["feature_norm"], self.n_features)
+        except ValueError as exc:
+            raise self._fail(f"metadata {exc}") from None
+        self.feature_norm = meta["feature_norm"]
+        self.pose_min = self._vector("pose_min")
+        self.pose_max = self._vector("pose_max")
+        if np.any(self.pose_max < self.pose_min):
+            raise self._fail("metadata pose_max is below pose_min somewhere")
+        self.prime_poses = self.prime_features = None
+        prime = meta.get("prime")
+        if prime:
+            try:
+                poses = np.asarray(prime["poses"], dtype=np.float64)
+                feats = prime.get("features")
+                feats = None if feats is None else np.asarray(feats, dtype=np.float64)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise self._fail(f"metadata prime is malformed ({exc})") from None
+            if poses.ndim != 2 or poses.shape[1] != POSE_DIM or len(poses) == 0:
+                raise self._fail(f"metadata prime poses must be (T, {POSE_DIM}), got {poses.shape}")
+            if feats is not None and feats.shape != (len(poses), self.n_features):
+                raise self._fail(f"metadata prime features must be ({len(poses)}, {self.n_features}), got {feats.shape}")
+            self.prime_poses, self.prime_features = poses, feats
+
+    def _vector(self, key: str) -> np.ndarray:
+        try:
+            values = np.asarray(self.meta[key], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise self._fail(f"metadata {key} must be {POSE_DIM} numbers") from None
+        if values.shape != (POSE_DIM,) or not np.all(np.isfinite(values)):
+            raise self._fail(f"metadata {key} must be {POSE_DIM} finite numbers, got shape {values.shape}")
+        return values
+
+    def _check_graph(self) -> None:
+        names = state_names(len(self.hidden))
+        sizes = [h for h in self.hidden for _ in ("h", "c")]
+        want_in = {"frame": [POSE_DIM + self.n_features]}
+        want_in.update({name: [size] for name, size in zip(names, sizes)})
+        want_out = {"pi_logits": [self.mixtures], "mu": [self.mixtures, POSE_DIM], "sigma": [self.mixtures, POSE_DIM]}
+        want_out.update({f"{name}_out": [size] for name, size in zip(names, sizes)})
+        for kind, got, want in (("input", self.session.get_inputs(), want_in),
+                                ("output", self.session.get_outputs(), want_out)):
+            got_names = [arg.name for arg in got]
+            if sorted(got_names) != sorted(want):
+                raise self._fail(f"graph {kind}s are {got_names}, the contract for hidden {self.hidden} wants {list(want)}")
+            for arg in got:
+                if arg.type != "tensor(float)":
+                    raise self._fail(f"graph {kind} {arg.name!r} is {arg.type}, want tensor(float)")
+                shape = list(arg.shape)
+                # The batch axis is symbolic (a name) or unknown; the rest must match exactly.
+                if len(shape) != 1 + len(want[arg.name]) or [int(d) if isinstance(d, int) else d for d in shape[1:]] != want[arg.name]:
+                    raise self._fail(f"graph {kind} {arg.name!r} has shape {shape}, want [batch, "
+                                     f"{', '.join(map(str, want[arg.name]))}]")
+        self._state_names = names
+
+    # ----- normalisation ----------------------------------------------------------------------
+
+    def encode(self, poses_m: np.ndarray, features_raw: np.ndarray) -> np.ndarray:
+        """poses_m (B, 66) metres, features_raw (B, F) raw -> frame (B, 66 + F) float32."""
+        units = pose_to_unit(poses_m, self.pose_min, self.pose_max)
+        feats = apply_feature_norm(features_raw, self.feature_norm)
+        return np.concatenate([units.reshape(feats.shape[:-1] + (POSE_DIM,)), feats], axis=-1).astype(np.float32, copy=False)
+
+    def decode(self, units: np.ndarray) -> np.ndarray:
+        """units (B, 66) normalised -> (B, 66) float64 metres."""
+        return unit_to_pose(units, self.pose_min, self.pose_max)
+
+    # ----- state and step ---------------------------------------------------------------------
+
+    def reset(self, batch: int | None = None) -> None:
+        """Zero the LSTM state; with `batch`, resize every buffer for that many dancers."""
+        if batch is not None and int(batch) != self.batch:
+            if int(batch) < 1:
+                raise ValueError(f"batch must be >= 1, got {batch}")
+            self._allocate(int(batch))
+        for buffer in self._states[self._current]:
+            buffer.fill(0.0)
+
+    def _allocate(self, batch: int) -> None:
+        self.batch = batch
+        f32 = np.float32
+        self._frame = np.zeros((batch, POSE_DIM + self.n_features), f32)
+        self._pi = np.zeros((batch, self.mixtures), f32)
+        self._mu = np.zeros((batch, self.mixtures, POSE_DIM), f32)
+        self._sigma = np.zeros((batch, self.mixtures, POSE_DIM), f32)
+        sizes = [h for h in self.hidden for _ in ("h", "c")]
+        self._states = [[np.zeros((batch, size), f32) for size in sizes] for _ in range(2)]
+        self._bindings = [self._bind(src, 1 - src) for src in range(2)]
+        self._current = 0  # index of the buffer set holding the current state
+
+    def _bind(self, src: int, dst: int):
+        binding = self.session.io_binding()
+
+        def bind(method, name, array):
+            method(name, "cpu", 0, np.float32, list(array.shape), array.ctypes.data)
+
+        bind(binding.bind_input, "frame", self._frame)
+        for name, buf_in, buf_out in zip(self._state_names, self._states[src], self._states[dst]):
+            bind(binding.bind_input, name, buf_in)
+            bind(binding.bind_output, f"{name}_out", buf_out)
+        bind(binding.bind_output, "pi_logits", self._pi)
+        bind(binding.bind_output, "mu", self._mu)
+        bind(binding.bind_output, "sigma", self._sigma)
+        return binding
+
+    @property
+    def state(self) -> list[np.ndarray]:
+        """Copies of the current state, [h0, c0, h1, c1, ...], each (B, H_l) float32."""
+        return [buffer.copy() for buffer in self._states[self._current]]
+
+    @state.setter
+    def state(self, arrays: list[np.ndarray]) -> None:
+        arrays = [np.asarray(a, dtype=np.float32) for a in arrays]
+        if len(arrays) != len(self._state_names):
+            raise ValueError(f"state needs {len(self._state_names)} arrays ({', '.join(self._state_names)}), got {len(arrays)}")
+        batch = arrays[0].shape[0] if arrays[0].ndim == 2 else -1
+        for name, array, size in zip(self._state_names, arrays, [h for h in self.hidden for _ in "hc"]):
+            if array.shape != (batch, size):
+                raise ValueError(f"state {name} must be ({batch}, {size}), got {array.shape}")
+        if batch != self.batch:
+            self._allocate(batch)
+        for buffer, array in zip(self._states[self._current], arrays):
+            np.copyto(buffer, array)
+
+    def step(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """frame (B, 66 + F) float32 -> (pi_logits (B, K), mu (B, K, 66), sigma (B, K, 66)); state advanced.
+
+        The returned arrays are the model's output buffers, overwritten by the next step: copy to keep.
+        """
+        if frame.shape != self._frame.shape:
+            raise ValueError(f"frame must be {self._frame.shape}, got {frame.shape}")
+        np.copyto(self._frame, frame, casting="same_kind")
+        self.session.run_with_iobinding(self._bindings[self._current])
+        self._current = 1 - self._current
+        return self._pi, self._mu, self._sigma
+
+    def rollout(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """frames (T, B, 66 + F) -> stacked copies (T, B, K), (T, B, K, 66), (T, B, K, 66)."""
+        outs = [tuple(a.copy() for a in self.step(frame)) for frame in frames]
+        return tuple(np.stack([o[i] for o in outs]) for i in range(3))

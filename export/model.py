@@ -1,0 +1,126 @@
+"""The LSTM mixture density network (MDRNN) of Wallace et al. 2020 and its loss, in one file.
+
+Three stacked LSTM layers (the paper: 1024, 512, 256 units) read one frame per step,
+a normalised pose (66) followed by normalised audio features (F = 3), and a linear head gives the
+parameters of a K-component diagonal Gaussian mixture (the paper: K = 3) over the next pose:
+
+    frame (B, 69) -> LSTM 1024 -> LSTM 512 -> LSTM 256 -> Linear -> pi_logits (B, K),
+                                                                   mu (B, K, 66), sigma (B, K, 66)
+
+`forward` runs whole sequences (training); `step` runs one frame with an explicit state (the ONNX
+export and the live engine). Both use the same `nn.LSTM` modules, so a T-step forward equals T
+calls of `step` (tests/test_model.py checks this).
+
+Sigma is `ELU(x) + 1 + sigma_min`, as in keras-mdn-layer (the paper's implementation), so the
+trained distributions match the paper's form. For x < 0 this is exp(x) + sigma_min: log sigma is
+linear in x, which keeps the NLL's gradient well conditioned as sigma shrinks, and the floor
+`sigma_min` (normalised units, 1e-4 of the training range ≈ 0.1 mm) stops the density from
+collapsing onto a single training point. For x > 0 it grows linearly rather than exponentially,
+so a large activation cannot blow sigma up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+N_POSE = 66  # 22 joints x 3 coordinates
+N_FEATURES = 3  # pulse_clarity, flux_low, flux_high
+
+
+@dataclass
+class MDRNNConfig:
+    """Shape of the network. Defaults are the paper's model (about 8.5 M parameters)."""
+
+    n_inputs: int = N_POSE + N_FEATURES
+    n_outputs: int = N_POSE
+    hidden: tuple[int, ...] = (1024, 512, 256)
+    mixtures: int = 3
+    sigma_min: float = 1e-4  # normalised pose units: floor on every component's std
+    preset: str = "paper"
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(int(h) for h in self.hidden)  # a checkpoint stores it as a list
+
+
+PRESETS: dict[str, MDRNNConfig] = {
+    # Wallace et al. 2020: 1024/512/256, K = 3 -> 8.53 M parameters with 69 inputs (the paper's 8.5 M).
+    "paper": MDRNNConfig(hidden=(1024, 512, 256), mixtures=3, preset="paper"),
+    # The shipped default: the paper's shape at a quarter of the width, 0.61 M parameters, 2.4 MB
+    # of fp32 weights. On 2 CPU cores it processes ~10^4 frames/s in training, so a useful number of
+    # passes over the synthetic dataset fits in ~20 minutes, and one ONNX step costs well under a
+    # millisecond, leaving the live engine's 33 ms frame almost free. Width 256 in the first layer is
+    # enough for 54 synthetic recordings: the paper's 8.5 M parameters would overfit and take hours.
+    "small": MDRNNConfig(hidden=(256, 128, 64), mixtures=3, preset="small"),
+}
+
+State = list[tuple[torch.Tensor, torch.Tensor]]
+
+
+class MDRNN(nn.Module):
+    """LSTM stack + mixture density head. See the module docstring for shapes."""
+
+    def __init__(self, cfg: MDRNNConfig):
+        super().__init__()
+        self.cfg = cfg
+        sizes = (cfg.n_inputs, *cfg.hidden)
+        # Separate layers because the sizes differ (nn.LSTM(num_layers=3) needs one size).
+        self.lstms = nn.ModuleList(nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(cfg.hidden)))
+        k, d = cfg.mixtures, cfg.n_outputs
+        self.head = nn.Linear(cfg.hidden[-1], k + 2 * k * d)
+
+    def zero_state(self, batch: int, device: torch.device | str | None = None) -> State:
+        """[(h, c)] per layer, each (batch, H_l) zeros."""
+        device = device if device is not None else self.head.weight.device
+        return [(torch.zeros(batch, h, device=device), torch.zeros(batch, h, device=device)) for h in self.cfg.hidden]
+
+    def _mixture(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Head activations (..., K + 2KD) -> pi_logits (..., K), mu (..., K, D), sigma (..., K, D)."""
+        k, d = self.cfg.mixtures, self.cfg.n_outputs
+        pi_logits = out[..., :k]
+        mu = out[..., k:k + k * d].unflatten(-1, (k, d))
+        sigma = (F.elu(out[..., k + k * d:]) + 1.0 + self.cfg.sigma_min).unflatten(-1, (k, d))
+        return pi_logits, mu, sigma
+
+    def forward(self, x: torch.Tensor, state: State | None = None):
+        """x (B, T, n_inputs) -> pi_logits (B, T, K), mu (B, T, K, D), sigma (B, T, K, D), state."""
+        if state is None:
+            state = self.zero_state(x.shape[0], x.device)
+        new_state: State = []
+        h = x
+        for lstm, (h0, c0) in zip(self.lstms, state):
+            h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
+            new_state.append((hn.squeeze(0), cn.squeeze(0)))
+        return (*self._mixture(self.head(h)), new_state)
+
+    def step(self, x: torch.Tensor, state: State):
+        """One frame: x (B, n_inputs) -> pi_logits (B, K), mu (B, K, D), sigma (B, K, D), state."""
+        pi_logits, mu, sigma, new_state = self.forward(x.unsqueeze(1), state)
+        return pi_logits.squeeze(1), mu.squeeze(1), sigma.squeeze(1), new_state
+
+
+def mdn_nll(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean negative log-likelihood per frame of `target` under the diagonal Gaussian mixture.
+
+    pi_logits (..., K), mu (..., K, D), sigma (..., K, D), target (..., D) -> scalar.
+    Per frame: -log sum_k softmax(pi)_k prod_d N(target_d; mu_kd, sigma_kd), the sum over D in log
+    space, the sum over k by logsumexp, so it stays finite for tiny sigma (no density is formed).
+    """
+    z = (target.unsqueeze(-2) - mu) / sigma
+    log_component = -0.5 * (z * z).sum(-1) - torch.log(sigma).sum(-1) - 0.5 * mu.shape[-1] * math.log(2 * math.pi)
+    log_mix = torch.logsumexp(F.log_softmax(pi_logits, dim=-1) + log_component, dim=-1)
+    return -log_mix.mean()
+
+
+def mdn_nll_sum(pi_logits, mu, sigma, target) -> tuple[torch.Tensor, int]:
+    """(sum of per-frame NLL, number of frames): for exact means across batches and ranks."""
+    n_frames = target[..., 0].numel()
+    return mdn_nll(pi_logits, mu, sigma, target) * n_frames, n_frames
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,344 @@
+"""`dancer train`: fit the LSTM-MDN on a dataset folder. Reads top to bottom: config, data, model,
+optimiser, loop, evaluation, checkpoint.
+
+    dancer train --data DIR --preset small|paper --out RUN_DIR [--epochs N] [--patience 10] ...
+    torchrun --nproc-per-node N -m engine.cli train --data DIR ...   (the same command, distributed)
+
+Writes RUN_DIR/best.pt (lowest validation NLL), last.pt (end of the latest epoch; --resume continues
+from it), metrics.csv (epoch, train_nll, val_nll, val_nll_shuffled_audio, seconds) and
+learning_curve.png. NLL is nats per frame (summed over the 66 pose coordinates, normalised units).
+
+`val_nll_shuffled_audio` scores the validation recordings with another validation recording's
+audio features: the gap to `val_nll` is what the audio is worth to the model (> 0: it listens).
+
+Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
+CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
+updates at any world size up to float rounding. Rank 0 alone writes files.
+
+Defaults are sized for the small preset on the synthetic dataset (47 training recordings of 1800
+frames) on 2 CPU cores: stride 20 gives 3525 windows of 300 frames, 1.06 M frames per epoch,
+about 2.2 minutes per epoch at one thread (~8 000 frames/s); 10 epochs fit in ~22 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from engine.errors import UsageError
+from export.dataset import FPS, SequenceDataset, fit_norms, load_dataset, with_features_of
+from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
+
+SAMPLE_RATE = 44_100  # Hz, the features' core rate (engine.features.SAMPLE_RATE)
+PRIME_FRAMES = 300  # frames of a held-out recording stored as the model's prime (10 s at 30 Hz)
+GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
+METRIC_FIELDS = ("epoch", "train_nll", "val_nll", "val_nll_shuffled_audio", "seconds")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="dataset folder (manifest.json, motion/, audio/)")
+    parser.add_argument("--preset", default="small", help=f"model size: {', '.join(PRESETS)} (default small)")
+    parser.add_argument("--out", required=True, help="run folder for checkpoints, metrics and plots")
+    parser.add_argument("--epochs", type=int, default=10, help="most epochs to run (default 10)")
+    parser.add_argument("--patience", type=int, default=10,
+                        help="stop after this many epochs without a better validation NLL (the paper's 10)")
+    parser.add_argument("--batch-size", type=int, default=32, help="global batch of sequences (default 32)")
+    parser.add_argument("--seq-len", type=int, default=300, help="frames per training sequence (default 300)")
+    parser.add_argument("--stride", type=int, default=20, help="frames between window starts (default 20; 1 = paper)")
+    parser.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default 2e-3)")
+    parser.add_argument("--device", default="auto", help="auto, cpu or cuda (default auto)")
+    parser.add_argument("--seed", type=int, default=0, help="seed for weights, shuffling and noise")
+    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads per process (default 1)")
+    parser.add_argument("--pose-noise", type=float, default=0.02,
+                        help="std of Gaussian noise on input poses, normalised units (default 0.02)")
+    parser.add_argument("--max-minutes", type=float, default=None,
+                        help="wall-clock budget; training ends gracefully when it is spent")
+
+
+# --- distributed -------------------------------------------------------------------------------
+
+def _dist_setup(device_arg: str) -> tuple[int, int, torch.device]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    if device_arg not in ("auto", "cpu", "cuda"):
+        raise UsageError(f"--device {device_arg!r}: choose auto, cpu or cuda")
+    if device_arg == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda: no CUDA device is available")
+    use_cuda = device_arg == "cuda" or (device_arg == "auto" and torch.cuda.is_available())
+    device = torch.device("cuda", local_rank) if use_cuda else torch.device("cpu")
+    if use_cuda:
+        torch.cuda.set_device(device)
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if use_cuda else "gloo")
+    return rank, world, device
+
+
+def _all_sum(values: list[float], world: int, device: torch.device) -> list[float]:
+    if world == 1:
+        return values
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    torch.distributed.all_reduce(t)
+    return t.tolist()
+
+
+# --- evaluation --------------------------------------------------------------------------------
+
+@torch.no_grad()
+def evaluate(model: nn.Module, data: SequenceDataset, batch: int, rank: int, world: int,
+             device: torch.device) -> float:
+    """Mean NLL per frame over `data`, each rank scoring every world-th window, summed exactly."""
+    model.eval()
+    total, frames = 0.0, 0
+    idx = list(range(rank, len(data), world))
+    for i in range(0, len(idx), batch):
+        items = [data[j] for j in idx[i:i + batch]]
+        x = torch.stack([a for a, _ in items]).to(device)
+        y = torch.stack([b for _, b in items]).to(device)
+        pi, mu, sigma, _ = model(x)
+        s, n = mdn_nll_sum(pi, mu, sigma, y)
+        total, frames = total + float(s), frames + n
+    model.train()
+    total, frames = _all_sum([total, float(frames)], world, device)
+    return total / max(frames, 1.0)
+
+
+# --- files -------------------------------------------------------------------------------------
+
+def _save(obj: dict, path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)  # a crash mid-write never leaves a broken checkpoint under the real name
+
+
+def _plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [r["epoch"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(epochs, [r["train_nll"] for r in rows], "o-", label="train")
+    ax.plot(epochs, [r["val_nll"] for r in rows], "o-", label="validation")
+    ax.plot(epochs, [r["val_nll_shuffled_audio"] for r in rows], "o--", label="validation, shuffled audio")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("NLL per frame (nats)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _read_metrics(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return [{k: (int(v) if k == "epoch" else float(v)) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _write_metrics(rows: list[dict], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _prime(dataset, test, val) -> dict:
+    """The first PRIME_FRAMES frames of a held-out recording: poses (300, 66) metres, raw features (300, 3)."""
+    source = (test or val)[0]
+    n = min(PRIME_FRAMES, source.n_frames)
+    return {"source": source.id,
+            "poses": source.motion[:n].reshape(n, 66).astype(np.float64).tolist(),
+            "features": source.features[:n].astype(np.float64).tolist()}
+
+
+# --- the command -------------------------------------------------------------------------------
+
+def _check_args(args: argparse.Namespace) -> None:
+    if args.preset not in PRESETS:
+        raise UsageError(f"unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
+    for name in ("epochs", "batch_size", "seq_len", "stride", "threads"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be at least 1")
+    if args.patience < 1:
+        raise UsageError("--patience must be at least 1")
+    if not (args.lr > 0 and math.isfinite(args.lr)):
+        raise UsageError("--lr must be a positive number")
+    if not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):
+        raise UsageError("--pose-noise must be a non-negative number")
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        raise UsageError("--max-minutes must be positive")
+
+
+def main(args: argparse.Namespace) -> int:
+    _check_args(args)
+    out = Path(args.out)
+    if args.resume and not (out / "last.pt").is_file():
+        raise UsageError(f"--resume: {out / 'last.pt'} does not exist")
+    t_start = time.monotonic()
+    rank, world, device = _dist_setup(args.device)
+    if args.batch_size % world:
+        raise UsageError(f"--batch-size {args.batch_size} must divide evenly over {world} processes")
+    is_main = rank == 0
+    log = print if is_main else (lambda *a, **k: None)
+
+    # Determinism: same seed, same thread count, same device -> the same run, bit for bit on CPU.
+    torch.set_num_threads(args.threads)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+
+    # --- data
+    dataset = load_dataset(args.data, progress=is_main)
+    train, val, test = dataset.split("train"), dataset.split("val"), dataset.split("test")
+    if not val:
+        raise UsageError(f"{dataset.path / 'manifest.json'}: no recordings with split 'val'")
+    resume_ckpt = torch.load(out / "last.pt", map_location="cpu", weights_only=True) if args.resume else None
+    norms = fit_norms(train)
+    if resume_ckpt is not None:  # the stored normalisation, so a resumed run scales exactly as before
+        norms.pose_min = np.asarray(resume_ckpt["pose_min"])
+        norms.pose_max = np.asarray(resume_ckpt["pose_max"])
+        norms.feature_norm = resume_ckpt["feature_norm"]
+    train_set = SequenceDataset(train, args.seq_len, args.stride, norms)
+    val_set = SequenceDataset(val, args.seq_len, args.seq_len, norms)  # each validation frame once
+    val_shuffled = SequenceDataset(with_features_of(val, val), args.seq_len, args.seq_len, norms)
+    if len(train_set) < world or len(val_set) == 0:
+        raise UsageError(f"recordings are too short for --seq-len {args.seq_len}: "
+                         f"{len(train_set)} training and {len(val_set)} validation windows")
+
+    # --- model and optimiser
+    cfg = MDRNNConfig(**resume_ckpt["config"]) if resume_ckpt is not None else PRESETS[args.preset]
+    if resume_ckpt is not None and cfg.preset != args.preset:
+        raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
+    model = MDRNN(cfg).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    epoch, step, best_val, bad_epochs = 0, 0, math.inf, 0
+    if resume_ckpt is not None:
+        model.load_state_dict(resume_ckpt["model"])
+        optimizer.load_state_dict(resume_ckpt["optimizer"])
+        for group in optimizer.param_groups:
+            group["lr"] = args.lr  # --lr on a resumed run sets the new rate
+        epoch, step = resume_ckpt["epoch"], resume_ckpt["step"]
+        best_val, bad_epochs = resume_ckpt["best_val_nll"], resume_ckpt.get("bad_epochs", 0)
+        torch.set_rng_state(resume_ckpt["rng"]["torch"])
+    log(f"dancer train: preset {cfg.preset}, {count_parameters(model):,} parameters, hidden {list(cfg.hidden)}, "
+        f"K={cfg.mixtures}; {len(train_set)} training sequences of {args.seq_len} frames (stride {args.stride}), "
+        f"{len(val_set)} validation; device {device}, {world} process(es), {args.threads} thread(s) each")
+    ddp = (nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+           if world > 1 else model)
+    # The same permutation at any world size (DistributedSampler with one replica when alone):
+    # rank r's batch i holds global batch i's windows r, r + world, ..., so updates do not depend on it.
+    sampler = torch.utils.data.DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True,
+                                                  seed=args.seed, drop_last=True)
+    loader = torch.utils.data.DataLoader(train_set, batch_size=args.batch_size // world, sampler=sampler,
+                                         drop_last=True, num_workers=0)
+    if len(loader) == 0:
+        raise UsageError(f"--batch-size {args.batch_size} is larger than the {len(train_set)} training sequences")
+
+    out.mkdir(parents=True, exist_ok=True)
+    metrics_path = out / "metrics.csv"
+    rows = [r for r in _read_metrics(metrics_path) if r["epoch"] <= epoch] if args.resume else []
+    static = {"fps": FPS, "sample_rate": SAMPLE_RATE, "features": ["pulse_clarity", "flux_low", "flux_high"],
+              "pose_min": [float(v) for v in norms.pose_min], "pose_max": [float(v) for v in norms.pose_max],
+              "feature_norm": norms.feature_norm,
+              "dataset": {"id": dataset.id, "path": str(dataset.path.resolve()), "splits": dataset.splits()},
+              "prime": _prime(dataset, test, val), "args": dict(vars(args))}
+    budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
+
+    from tqdm import tqdm
+
+    status = 0
+    out_of_time = False
+    while epoch < args.epochs and bad_epochs < args.patience and not out_of_time:
+        t_epoch = time.monotonic()
+        sampler.set_epoch(epoch)
+        loss_sum, frame_sum = 0.0, 0.0
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", disable=not is_main,
+                   leave=False, dynamic_ncols=True)
+        for x, y in bar:
+            x, y = x.to(device), y.to(device)
+            if args.pose_noise > 0:  # lean less on exact history, more on the audio (making-audio-matter.md)
+                x = torch.cat([x[..., :66] + args.pose_noise * torch.randn_like(x[..., :66]), x[..., 66:]], dim=-1)
+            pi, mu, sigma, _ = ddp(x)
+            s, n = mdn_nll_sum(pi, mu, sigma, y)
+            optimizer.zero_grad(set_to_none=True)
+            (s / n).backward()
+            grad_norm = nn.utils.clip_grad_norm_(model.parameters(), GRAD_CLIP_NORM)
+            # Every rank sees the same global numbers, so all stop together on a non-finite loss.
+            g_loss, g_frames, g_bad = _all_sum([s.item(), float(n), float(not torch.isfinite(grad_norm))],
+                                               world, device)
+            if not math.isfinite(g_loss) or g_bad:
+                bar.close()
+                print(f"dancer train: error: non-finite loss at epoch {epoch + 1}, step {step + 1} "
+                      f"(try a lower --lr); kept the last good checkpoint in {out}", file=sys.stderr)
+                status = 1
+                break
+            optimizer.step()
+            step += 1
+            loss_sum, frame_sum = loss_sum + g_loss, frame_sum + g_frames
+            if is_main:
+                bar.set_postfix(nll=f"{g_loss / g_frames:.2f}", refresh=False)
+            if time.monotonic() - t_start > budget_s:
+                out_of_time = True
+                break
+        bar.close()
+        if status:
+            break
+        epoch += 1
+        val_nll = evaluate(model, val_set, args.batch_size, rank, world, device)
+        val_shuf = evaluate(model, val_shuffled, args.batch_size, rank, world, device)
+        train_nll = loss_sum / max(frame_sum, 1.0)
+        if not math.isfinite(val_nll):
+            print(f"dancer train: error: non-finite validation NLL at epoch {epoch}; "
+                  f"kept the last good checkpoint in {out}", file=sys.stderr)
+            status = 1
+            break
+        improved = val_nll < best_val
+        best_val, bad_epochs = (val_nll, 0) if improved else (best_val, bad_epochs + 1)
+        row = {"epoch": epoch, "train_nll": train_nll, "val_nll": val_nll, "val_nll_shuffled_audio": val_shuf,
+               "seconds": time.monotonic() - t_epoch}
+        rows.append(row)
+        if is_main:
+            ckpt = {"config": asdict(cfg), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                    "epoch": epoch, "step": step, "best_val_nll": best_val, "val_nll": val_nll,
+                    "bad_epochs": bad_epochs, "rng": {"torch": torch.get_rng_state()}, **static}
+            if improved:
+                _save(ckpt, out / "best.pt")
+            _save(ckpt, out / "last.pt")
+            _write_metrics(rows, metrics_path)
+            _plot(rows, out / "learning_curve.png")
+            tqdm.write(f"epoch {epoch}: train {train_nll:.3f}  val {val_nll:.3f}  shuffled audio {val_shuf:.3f} "
+                       f"(gap {val_shuf - val_nll:+.3f})  {row['seconds']:.0f} s{'  *best' if improved else ''}")
+    if is_main and status == 0:
+        why = ("time budget spent" if out_of_time else
+               f"no improvement for {args.patience} epochs" if bad_epochs >= args.patience else "epochs done")
+        log(f"dancer train: {why} after epoch {epoch}; best val NLL {best_val:.3f} -> {out / 'best.pt'}")
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return status
+
+
+if __name__ == "__main__":  # torchrun --nproc-per-node N export/train.py --data ... (same arguments)
+    _parser = argparse.ArgumentParser(prog="dancer train")
+    add_arguments(_parser)
+    try:
+        sys.exit(main(_parser.parse_args()))
+    except UsageError as exc:
+        print(f"dancer train: error: {exc}", file=sys.stderr)
+        sys.exit(2)

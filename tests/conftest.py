@@ -1,0 +1,47 @@
+"""Shared fixtures. Heavy ones (torch, ONNX export) import lazily and are built once per session."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def random_checkpoint_dict():
+    """A small-preset checkpoint dict with random weights and a 300-frame prime (export.onnx.random_checkpoint)."""
+    pytest.importorskip("torch")
+    from export.onnx import random_checkpoint
+
+    return random_checkpoint("small", seed=0)
+
+
+@pytest.fixture(scope="session")
+def random_model_path(tmp_path_factory, random_checkpoint_dict):
+    """Path of a small random-weight fp32 ONNX model (hidden 256/128/64, K 3) with metadata and a prime,
+    written by `export.onnx.export_checkpoint` (so it passed checker and the 300-step parity check)."""
+    from export.onnx import export_checkpoint
+
+    path = tmp_path_factory.mktemp("models") / "random_small.onnx"
+    export_checkpoint(random_checkpoint_dict, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def random_int8_model_path(tmp_path_factory, random_checkpoint_dict):
+    """The same small random model exported with --int8 (its parity and motion checks passed)."""
+    from export.onnx import export_checkpoint
+
+    path = tmp_path_factory.mktemp("models") / "random_small_int8.onnx"
+    export_checkpoint(random_checkpoint_dict, path, int8=True)
+    return path
+
+
+@pytest.fixture(scope="session")
+def random_paper_model_path(tmp_path_factory):
+    """Paper-size (1024/512/256) random-weight fp32 ONNX model, ~34 MB. Created only when a test asks
+    for it (a few seconds: export plus a 100-step parity check)."""
+    pytest.importorskip("torch")
+    from export.onnx import export_checkpoint, random_checkpoint
+
+    path = tmp_path_factory.mktemp("models") / "random_paper.onnx"
+    export_checkpoint(random_checkpoint("paper", seed=0), path, parity_steps=100)
+    return path

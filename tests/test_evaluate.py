@@ -1,0 +1,149 @@
+"""`dancer evaluate` end to end on a tiny synthetic dataset and a small random ONNX model.
+
+A random model does not dance, so these tests check the experiment's bookkeeping against
+independent computations (batched NLL = unbatched NLL, deterministic sampling agrees across seeds
+and modes where it must) and the physics of the trivial predictors, not the model's quality.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.cli import main as cli_main
+from export import eval_measures as em
+from export import evaluate as ev
+
+SECONDS = 8.0  # > PRIME_S + SCORE_FROM_S, and long enough for 2 s kinetic windows
+
+
+@pytest.fixture(scope="module")
+def tiny_synth(tmp_path_factory):
+    """4 synthetic recordings of 8 s (2 test: a beat and a beatless stimulus) plus unseen/noise wavs."""
+    from export.synth import write_dataset
+
+    return write_dataset(tmp_path_factory.mktemp("synth"), seed=0, seconds=SECONDS, dancers=1, takes=2,
+                         stimuli=["house_120", "drone_ambient"], progress=False)
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory, tiny_synth, random_model_path):
+    out = tmp_path_factory.mktemp("report")
+    metrics = out.parent / "metrics.csv"
+    metrics.write_text("epoch,train_nll,val_nll,val_nll_shuffled_audio,seconds\n1,-50,-40,-39,10\n2,-60,-45,-44,10\n")
+    code = cli_main(["evaluate", "--model", str(random_model_path), "--data", str(tiny_synth), "--out", str(out),
+                     "--seconds", str(SECONDS), "--seeds", "2", "--stability-seconds", "20", "--metrics", str(metrics)])
+    assert code == 0
+    return out
+
+
+def test_report_has_every_condition_mode_and_measure(report_dir):
+    report = json.loads((report_dir / "report.json").read_text())
+    assert set(report["conditions"]) == set(ev.CONDITIONS)
+    for c in ev.CONDITIONS:
+        assert set(report["conditions"][c]) == set(ev.MODES)
+        follow = report["conditions"][c]["follow"]
+        assert np.isfinite(follow["nll"]["mean"]) and follow["nll"]["n"] == 2  # two test recordings
+        assert follow["nll_m"]["mean"] == pytest.approx(follow["nll"]["mean"] + report["settings"]["log_jacobian_m"])
+        for mode in ev.MODES:
+            entry = report["conditions"][c][mode]
+            assert entry["jerk_mps3"]["n"] == 4  # 2 recordings x 2 seeds
+            assert entry["fid_k"]["n"] == 2  # one FID_k per seed
+            assert "r_hand_speed~flux_high" in entry and "r_body_speed~pulse_clarity" in entry
+        if c != "own":
+            assert follow["nll_gap_vs_own"]["recordings"]["n"] == 2
+    # Silence has no feature variance: its correlations and beats are undefined, not zero.
+    assert report["conditions"]["silence"]["generate"]["r_hand_speed~flux_high"]["mean"] is None
+    assert report["conditions"]["noise"]["follow"]["beat_align"]["mean"] is None
+    assert report["stability"]["seconds"] == 20 and set(report["stability"]["conditions"]) == set(ev.CONDITIONS)
+    assert report["learning_curve"][1]["val_nll"] == -45
+    assert report["findings"]
+
+
+def test_report_md_shows_every_picture_it_names(report_dir):
+    md = (report_dir / "report.md").read_text()
+    report = json.loads((report_dir / "report.json").read_text())
+    assert "learning_curves" in report["pictures"] and "measures" in report["pictures"]
+    for name in report["pictures"].values():
+        assert (report_dir / name).stat().st_size > 1000
+        assert f"({name})" in md
+    assert "constant velocity" in md and "hold" in md
+
+
+def test_constant_velocity_beats_hold_on_smooth_dance(report_dir):
+    # At 30 Hz smooth motion is nearly linear over 3 frames (making-audio-matter.md: ~1/4 of the error).
+    b = json.loads((report_dir / "report.json").read_text())["baselines"]
+    assert b["constant_velocity"]["mean_joint_error_mm"]["mean"] < 0.6 * b["hold"]["mean_joint_error_mm"]["mean"]
+    assert b["constant_velocity"]["nll"]["mean"] < b["hold"]["nll"]["mean"]
+
+
+def test_batched_follow_nll_equals_one_recording_at_a_time(report_dir, tiny_synth, random_model_path):
+    from engine.model import DancerModel
+    from engine.normalise import pose_to_unit
+    from export.dataset import load_dataset
+
+    report = json.loads((report_dir / "report.json").read_text())
+    data = load_dataset(tiny_synth)
+    test = data.split("test")
+    T = int(SECONDS * ev.FPS)
+    feats = ev.condition_features(data, test, T)
+    model = DancerModel(random_model_path, batch=1)
+    start = int(ev.SCORE_FROM_S * ev.FPS)
+    for c in ("own", "noise"):
+        per_rec = []
+        for r, rec in enumerate(test):
+            poses = rec.motion[:T].reshape(T, 66)
+            model.reset(batch=1)
+            pi, mu, sigma = model.rollout(model.encode(poses, feats[c][r])[:, None])
+            target = pose_to_unit(poses, model.pose_min, model.pose_max)
+            nll = em.mixture_nll(pi[:-1, 0], mu[:-1, 0], sigma[:-1, 0], target[1:])  # step t predicts t + 1
+            per_rec.append(nll[start - 1:].mean())
+        assert report["conditions"][c]["follow"]["nll"]["mean"] == pytest.approx(np.mean(per_rec), rel=1e-4, abs=1e-3)
+
+
+def test_deterministic_sampling_agrees_across_seeds_and_modes(random_model_path):
+    """With argmax components and no spread, every seed draws the same pose, and a generate row equals
+    its follow row up to the first fed-back frame (same inputs, same state during the prime)."""
+    from engine.model import DancerModel
+
+    model = DancerModel(random_model_path)
+    rng = np.random.default_rng(0)
+    T, P, S = 40, 10, 3
+    poses = model.pose_min + rng.uniform(0.3, 0.7, (2, T, 66)) * (model.pose_max - model.pose_min)
+    frames = model.encode(poses, rng.uniform(0.0, 0.02, (2, T, 3)))
+    run = ev.rollout(model, frames, np.repeat(frames[..., 66:], S, axis=0), np.repeat(frames[:, :P, :66], S, axis=0),
+                     S, frames[..., :66], seed=5, temperature=1e-9, sigma_temperature=0.0, progress=False)
+    follow = run["follow"].reshape(2, S, T, 66)
+    gen = run["generate"].reshape(2, S, T, 66)
+    assert np.array_equal(follow[:, 0], follow[:, 2]) and np.array_equal(gen[:, 0], gen[:, 1])
+    assert not np.allclose(follow[0, 0, 1:], follow[1, 0, 1:])  # rows are not mixed up
+    assert np.array_equal(gen[:, :, :P], np.repeat(frames[:, None, :P, :66], S, axis=1))
+    np.testing.assert_allclose(gen[:, :, P], follow[:, :, P], atol=1e-6)
+    assert np.isnan(run["nll"][:, 0]).all() and np.isfinite(run["nll"][:, 1:]).all()
+
+
+@pytest.mark.parametrize("extra, fragment", [
+    (["--seeds", "0"], "--seeds"),
+    (["--seconds", "1"], "--seconds"),
+    (["--stability-seconds", "-1"], "--stability-seconds"),
+])
+def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, tiny_synth, random_model_path, extra, fragment):
+    code = cli_main(["evaluate", "--model", str(random_model_path), "--data", str(tiny_synth),
+                     "--out", str(tmp_path / "r"), *extra])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and fragment in err and len(err.splitlines()) == 1
+
+
+def test_unusable_model_or_dataset_exits_2(tmp_path, capsys, tiny_synth, random_model_path):
+    from tests.tiny_dataset import write_tiny_dataset
+
+    bad = tmp_path / "m.onnx"
+    bad.write_text("not onnx")
+    assert cli_main(["evaluate", "--model", str(bad), "--data", str(tiny_synth), "--out", str(tmp_path / "r")]) == 2
+    no_test = write_tiny_dataset(tmp_path / "d", splits=("train", "val"))
+    assert cli_main(["evaluate", "--model", str(random_model_path), "--data", str(no_test),
+                     "--out", str(tmp_path / "r")]) == 2
+    assert "split 'test'" in capsys.readouterr().err

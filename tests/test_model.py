@@ -1,0 +1,97 @@
+"""export/model.py: the LSTM-MDN, its single step and its NLL."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from export.dataset import SequenceDataset, fit_norms, load_dataset
+from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll
+from tiny_dataset import write_tiny_dataset
+
+TINY = MDRNNConfig(hidden=(24, 16, 8), mixtures=3, preset="tiny")
+
+
+def _numpy_nll(pi_logits, mu, sigma, target):
+    """The mixture density written out directly: -mean log sum_k pi_k prod_d N(t_d; mu_kd, sigma_kd)."""
+    pi = np.exp(pi_logits - pi_logits.max(-1, keepdims=True))
+    pi /= pi.sum(-1, keepdims=True)
+    dens = np.exp(-0.5 * ((target[..., None, :] - mu) / sigma) ** 2) / (np.sqrt(2 * np.pi) * sigma)
+    return -np.mean(np.log((pi * dens.prod(-1)).sum(-1)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nll_equals_direct_mixture_density(seed):
+    rng = np.random.default_rng(seed)
+    b, t, k, d = 3, 4, 3, 66
+    pi_logits = rng.normal(0, 2, (b, t, k))
+    mu = rng.normal(0, 0.3, (b, t, k, d))
+    sigma = rng.uniform(0.3, 1.2, (b, t, k, d))  # densities stay far from float64 under/overflow
+    target = mu[:, :, 0] + rng.normal(0, 0.3, (b, t, d))
+    expected = _numpy_nll(pi_logits, mu, sigma, target)
+    got = mdn_nll(*(torch.tensor(a, dtype=torch.float32) for a in (pi_logits, mu, sigma, target)))
+    np.testing.assert_allclose(float(got), expected, rtol=1e-5)
+
+
+def test_nll_and_gradients_finite_for_tiny_sigma():
+    torch.manual_seed(0)
+    model = MDRNN(TINY)
+    k, d = TINY.mixtures, TINY.n_outputs
+    with torch.no_grad():
+        model.head.bias[k + k * d:] = -50.0  # every sigma at its floor, sigma_min = 1e-4
+    x = torch.rand(2, 5, TINY.n_inputs)
+    target = torch.rand(2, 5, d)
+    pi, mu, sigma, _ = model(x)
+    assert torch.allclose(sigma, torch.tensor(1e-4 + np.exp(-50.0), dtype=torch.float32), rtol=1e-2)
+    loss = mdn_nll(pi, mu, sigma, target)
+    loss.backward()
+    assert torch.isfinite(loss) and loss > 1e3  # far-off targets under tiny sigma: large, not inf
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+def test_paper_preset_has_8_5_million_parameters():
+    n = count_parameters(MDRNN(PRESETS["paper"]))
+    assert abs(n - 8.5e6) <= 0.1e6, n
+    small = count_parameters(MDRNN(PRESETS["small"]))
+    assert small * 4 < 4e6  # the shipped default stays a few MB of fp32
+
+
+def test_forward_over_T_equals_T_steps():
+    torch.manual_seed(1)
+    model = MDRNN(TINY).eval()
+    x = torch.rand(2, 12, TINY.n_inputs)
+    with torch.no_grad():
+        pi, mu, sigma, state = model(x)
+        s = model.zero_state(2)
+        for t in range(12):
+            p_t, m_t, s_t, s = model.step(x[:, t], s)
+            torch.testing.assert_close(p_t, pi[:, t], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(m_t, mu[:, t], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(s_t, sigma[:, t], rtol=1e-5, atol=1e-6)
+    assert len(s) == 3 and [h.shape for h, _ in s] == [(2, 24), (2, 16), (2, 8)]
+    for (h1, c1), (h2, c2) in zip(s, state):
+        torch.testing.assert_close(h1, h2, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(c1, c2, rtol=1e-5, atol=1e-6)
+    assert pi.shape == (2, 12, 3) and mu.shape == (2, 12, 3, 66) and (sigma > 0).all()
+
+
+def test_a_few_adam_steps_lower_the_loss(tmp_path):
+    root = write_tiny_dataset(tmp_path / "d", splits=("train", "train", "val"), frames=60)
+    train = load_dataset(root).split("train")
+    seq = SequenceDataset(train, seq_len=30, stride=10, norms=fit_norms(train))
+    x = torch.stack([seq[i][0] for i in range(len(seq))])
+    y = torch.stack([seq[i][1] for i in range(len(seq))])
+    torch.manual_seed(0)
+    model = MDRNN(TINY)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(30):
+        loss = mdn_nll(*model(x)[:3], y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    # An untrained MDN scores about +60 nats per frame on 66 coordinates in 0..1; 30 steps must
+    # give up a good part of that (sigma alone shrinking from ~1 to ~0.3 is worth 66 * ln 3 ≈ 70).
+    assert losses[-1] < losses[0] - 30, losses

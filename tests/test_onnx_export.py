@@ -1,0 +1,156 @@
+"""`dancer export`: the contract's graph, its metadata, and parity with PyTorch."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+onnx = pytest.importorskip("onnx")
+import onnxruntime as ort  # noqa: E402
+
+from engine.errors import UsageError  # noqa: E402
+from export import onnx as export_onnx  # noqa: E402
+from export.onnx import ExportCheckError, build_model, export_checkpoint, parity_inputs  # noqa: E402
+
+HIDDEN = (256, 128, 64)
+STATE_NAMES = ["h0", "c0", "h1", "c1", "h2", "c2"]
+DANCER = shutil.which("dancer") or str(Path(sys.executable).parent / "dancer")
+
+
+def metadata(path):
+    props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    return json.loads(props["dancer"])
+
+
+def test_graph_has_the_contract_names_shapes_and_a_dynamic_batch(random_model_path):
+    graph = onnx.load(str(random_model_path)).graph
+
+    def dims(value):
+        return [d.dim_param or d.dim_value for d in value.type.tensor_type.shape.dim]
+
+    inputs = {v.name: dims(v) for v in graph.input}
+    outputs = {v.name: dims(v) for v in graph.output}
+    sizes = [h for h in HIDDEN for _ in "hc"]
+    assert inputs == {"frame": ["batch", 69], **{n: ["batch", s] for n, s in zip(STATE_NAMES, sizes)}}
+    assert outputs == {"pi_logits": ["batch", 3], "mu": ["batch", 3, 66], "sigma": ["batch", 3, 66],
+                       **{f"{n}_out": ["batch", s] for n, s in zip(STATE_NAMES, sizes)}}
+    assert [v.name for v in graph.input] == ["frame", *STATE_NAMES]
+    assert max(op.version for op in onnx.load(str(random_model_path)).opset_import if op.domain in ("", "ai.onnx")) >= 17
+
+
+def test_checker_accepts_the_exported_file(random_model_path):
+    onnx.checker.check_model(str(random_model_path), full_check=True)
+
+
+@pytest.mark.parametrize("batch", [1, 4])
+def test_runs_at_batch_1_and_4_with_rows_independent(random_model_path, batch):
+    sess = ort.InferenceSession(str(random_model_path), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(batch)
+    feeds = {"frame": rng.uniform(0, 1, (batch, 69)).astype(np.float32)}
+    feeds.update({n: rng.normal(0, 0.2, (batch, s)).astype(np.float32)
+                  for n, s in zip(STATE_NAMES, [h for h in HIDDEN for _ in "hc"])})
+    out = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, feeds)))
+    assert out["pi_logits"].shape == (batch, 3) and out["mu"].shape == (batch, 3, 66)
+    assert out["h2_out"].shape == (batch, 64) and np.all(out["sigma"] > 0)
+    last = {k: v[-1:] for k, v in feeds.items()}
+    alone = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, last)))
+    assert np.max(np.abs(alone["mu"][0] - out["mu"][-1])) < 1e-5  # no mixing across the batch axis
+
+
+def test_metadata_holds_the_contract_fields_prime_training_and_parity(random_model_path, random_checkpoint_dict):
+    from engine.skeleton import JOINTS
+
+    meta = metadata(random_model_path)
+    assert meta["format_version"] == 1 and meta["fps"] == 30 and meta["sample_rate"] == 44100
+    assert meta["joints"] == list(JOINTS) and len(meta["joints"]) == 22
+    assert meta["features"] == ["pulse_clarity", "flux_low", "flux_high"]
+    assert meta["hidden"] == list(HIDDEN) and meta["mixtures"] == 3
+    assert meta["pose_min"] == random_checkpoint_dict["pose_min"] and len(meta["pose_max"]) == 66
+    assert meta["feature_norm"] == random_checkpoint_dict["feature_norm"]
+    assert meta["dataset"]["id"] == "random-small-0"
+    assert np.asarray(meta["prime"]["poses"]).shape == (300, 66)
+    assert np.asarray(meta["prime"]["features"]).shape == (300, 3)
+    assert meta["training"]["preset"] == "small" and meta["quantization"] == "none"
+    assert meta["parity"]["steps"] == 300 and meta["parity"]["fp32_max"] <= 1e-4
+
+
+def test_parity_with_torch_over_300_steps_through_plain_onnxruntime(random_model_path, random_checkpoint_dict):
+    """Independent of the exporter's own check: plain session.run, state fed back by hand."""
+    model = build_model(random_checkpoint_dict)
+    frames = parity_inputs(random_checkpoint_dict, 300)[:, 0]
+    sess = ort.InferenceSession(str(random_model_path), providers=["CPUExecutionProvider"])
+    names = [o.name for o in sess.get_outputs()]
+    ort_state = [np.zeros((1, h), np.float32) for h in HIDDEN for _ in "hc"]
+    t_state = model.zero_state(1)
+    worst = 0.0
+    with torch.no_grad():
+        for frame in frames:
+            out = dict(zip(names, sess.run(None, {"frame": frame[None], **dict(zip(STATE_NAMES, ort_state))})))
+            ort_state = [out[f"{n}_out"] for n in STATE_NAMES]
+            pi, mu, sigma, t_state = model.step(torch.from_numpy(frame[None]), t_state)
+            flat = [t.numpy() for pair in t_state for t in pair]
+            worst = max(worst, np.abs(out["mu"] - mu.numpy()).max(), np.abs(out["sigma"] - sigma.numpy()).max(),
+                        np.abs(out["pi_logits"] - pi.numpy()).max(),
+                        max(np.abs(a - b).max() for a, b in zip(ort_state, flat)))
+    assert worst < 1e-4
+    assert np.abs(flat[1]).max() > 0.05  # the state really moved: parity is not of zeros
+
+
+def test_int8_export_is_smaller_and_within_its_parity_and_motion_bounds(random_int8_model_path, random_model_path):
+    meta = metadata(random_int8_model_path)
+    parity = meta["parity"]
+    assert meta["quantization"] == "int8"
+    assert parity["int8"]["mu"] <= export_onnx.INT8_MU_MAX
+    assert parity["speed_rel_diff"] <= export_onnx.INT8_SPEED_REL_MAX and parity["speed_int8_m_s"] > 0
+    assert parity["int8"]["mu"] > parity["fp32"]["mu"]  # it really is a different (quantised) graph
+    assert random_int8_model_path.stat().st_size < 0.5 * random_model_path.stat().st_size
+    ops = {n.op_type for n in onnx.load(str(random_int8_model_path)).graph.node}
+    assert "DynamicQuantizeLSTM" in ops
+    from engine.model import DancerModel
+
+    assert DancerModel(random_int8_model_path).step(np.zeros((1, 69), np.float32))[1].shape == (1, 3, 66)
+
+
+def test_failed_parity_is_an_error_and_writes_no_file(tmp_path, random_checkpoint_dict, monkeypatch):
+    monkeypatch.setattr(export_onnx, "FP32_PARITY_MAX", 0.0)
+    out = tmp_path / "m.onnx"
+    with pytest.raises(ExportCheckError, match="fp32 parity failed"):
+        export_checkpoint(random_checkpoint_dict, out, parity_steps=5)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_unusable_checkpoints_and_arguments_are_usage_errors(tmp_path, random_checkpoint_dict):
+    with pytest.raises(UsageError, match="no such checkpoint"):
+        export_checkpoint(tmp_path / "missing.pt", tmp_path / "x.onnx")
+    with pytest.raises(UsageError, match="lacks pose_min"):
+        export_checkpoint({k: v for k, v in random_checkpoint_dict.items() if k != "pose_min"}, tmp_path / "x.onnx")
+    with pytest.raises(UsageError, match="opset must be >= 17"):
+        export_checkpoint(random_checkpoint_dict, tmp_path / "x.onnx", opset=13)
+    (tmp_path / "junk.pt").write_text("junk")
+    with pytest.raises(UsageError, match="not a readable PyTorch checkpoint"):
+        export_checkpoint(tmp_path / "junk.pt", tmp_path / "x.onnx")
+
+
+def test_cli_missing_checkpoint_exits_2(tmp_path):
+    res = subprocess.run([DANCER, "export", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "x.onnx")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1].startswith("dancer export: error:") and "missing.pt" in res.stderr
+
+
+def test_cli_exports_a_saved_checkpoint(tmp_path, random_checkpoint_dict):
+    ckpt = tmp_path / "best.pt"
+    torch.save(random_checkpoint_dict, ckpt)
+    out = tmp_path / "models" / "m.onnx"
+    res = subprocess.run([DANCER, "export", str(ckpt), "--out", str(out), "--parity-steps", "30"],
+                         capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert "parity fp32 over 30 steps" in res.stderr and out.is_file()
+    assert metadata(out)["parity"]["steps"] == 30
