@@ -73,7 +73,6 @@ class DancerModel:
         self.meta = self._read_meta()
         self._check_meta()
         self._check_graph()
-        self._ort = ort
         self.batch = 0
         self.reset(batch=batch)
 

@@ -295,7 +295,7 @@ def fill_gaps(motion: np.ndarray, rate_hz: float, fill_gap_s: float = 0.5, long_
                 raise UsageError(f"{source}: joint {JOINTS[j]} has a {longest / rate_hz:.2f} s gap "
                                  f"(longer than {fill_gap_s} s; use long_gaps='linear' to fill it anyway)")
             warnings.warn(f"{source}: joint {JOINTS[j]}: {longest / rate_hz:.2f} s gap filled linearly")
-        spline = interpolate.CubicSpline(t[good], motion[good, j], axis=0, bc_type="natural")
+        spline = interpolate.CubicSpline(t[good], motion[good, j], axis=0)
         for s, e in zip(starts, ends):
             if (e - s) / rate_hz > fill_gap_s + 1e-9 or s == 0 or e == len(motion):
                 # long gaps and gaps at either end: linear (or held) rather than a wild extrapolation

@@ -160,7 +160,7 @@ def _features_for(root: Path, rec_id: str, audio_path: Path, n_frames: int, raw_
     feats = _compute_features(audio_path, n_frames, raw_cache)
     try:
         cache.parent.mkdir(exist_ok=True)
-        tmp = cache.with_suffix(".tmp.npy")
+        tmp = cache.with_suffix(f".{os.getpid()}.tmp.npy")
         np.save(tmp, feats)
         os.replace(tmp, cache)
         key_path.write_text(json.dumps(key))

@@ -10,7 +10,7 @@ fed back). All conditions, recordings and seeds run as one batch, one onnxruntim
 the STABILITY_S free run (10 minutes of `generate`) is batched the same way.
 
 Writes REPORT_DIR/report.json (every number), report.md (tables, findings, pictures),
-figure3_COND.png (hand and toe trajectories: recording, follow, generate), keyframes_COND_MODE.png,
+figure3_COND.png (hand and toe trajectories and keyframes: recording, follow, generate),
 measures.png (bar chart across conditions), stability.png and, when the training metrics are
 found, learning_curves.png. The measures are defined in export/eval_measures.py; the couplings use
 export/measures.py, the same code that measured the dataset's true couplings.
@@ -491,22 +491,14 @@ def draw_pictures(out: Path, real: np.ndarray, motions: dict, report: dict, metr
 
     pics = {}
     try:
-        from engine.render import plot_trajectories, render_keyframes
+        from engine.render import plot_trajectories
     except ImportError:  # the measures still stand without the drawings
-        plot_trajectories = render_keyframes = None
+        plot_trajectories = None
     for ci, c in enumerate(CONDITIONS if plot_trajectories else ()):
         name = f"figure3_{c}.png"
         plot_trajectories({"priming recording": real[0], f"follow, {CONDITION_LABELS[c]}": motions["follow"][ci, 0, 0],
                            f"generate, {CONDITION_LABELS[c]}": motions["generate"][ci, 0, 0]}, out / name)
-        pics[f"figure3_{c}"] = name
-        for mode in MODES:
-            name = f"keyframes_{c}_{mode}.png"
-            render_keyframes(motions[mode][ci, 0, 0], out / name, title=f"{mode}, {CONDITION_LABELS[c]}")
-            pics[f"keyframes_{c}_{mode}"] = name
-    if render_keyframes:
-        name = "keyframes_recording.png"
-        render_keyframes(real[0], out / name, title="priming recording")
-        pics["keyframes_recording"] = name
+        pics[f"figure3_{c}"] = name  # each row carries its keyframes: no separate keyframe files
 
     keys = ["nll", "mean_joint_error_mm", "jerk_mps3", "speed_hands_mps", "distance_to_priming_m",
             [k for k in report["conditions"]["own"]["follow"] if k.startswith("r_hand_speed")][0],
@@ -525,6 +517,10 @@ def draw_pictures(out: Path, real: np.ndarray, motions: dict, report: dict, metr
         ref = _m(report["reference"].get(key))
         if ref is not None:
             ax.axhline(ref, color="k", ls="--", lw=1, label="recordings")
+        for kind, style in (("hold", ":"), ("constant_velocity", "-.")):  # the trivial predictors
+            base = _m(report["baselines"].get(kind, {}).get(key))
+            if base is not None:
+                ax.axhline(base, color="grey", ls=style, lw=1, label=kind.replace("_", " "))
         ax.set_xticks(x, [CONDITION_LABELS[c] for c in CONDITIONS], fontsize=8)
         ax.set_title(key, fontsize=9)
         ax.legend(fontsize=7)

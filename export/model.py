@@ -22,7 +22,7 @@ so a large activation cannot blow sigma up.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from torch import nn

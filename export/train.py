@@ -205,7 +205,11 @@ def main(args: argparse.Namespace) -> int:
     np.random.seed(args.seed)
 
     # --- data
+    if world > 1 and not is_main:
+        torch.distributed.barrier()  # rank 0 fills the feature cache first; the others then read it
     dataset = load_dataset(args.data, progress=is_main)
+    if world > 1 and is_main:
+        torch.distributed.barrier()
     train, val, test = dataset.split("train"), dataset.split("val"), dataset.split("test")
     if not val:
         raise UsageError(f"{dataset.path / 'manifest.json'}: no recordings with split 'val'")

@@ -120,8 +120,9 @@ def test_higher_sigma_temperature_raises_frame_to_frame_variation(live):
     drain(live.frames)
     high = collect(live.frames, 0.7)
     live.send("/dancer/sigma_temperature", SIGMA_LOW)
-    # the spread scales by sqrt(1e-2 / 1e-5) ~ 32x; ask for a clear 3x
-    assert _variation(high) > 3 * _variation(low)
+    # Low: the random model's own dynamics move ~5 cm per frame. High adds draws of sd
+    # sqrt(1e-2) * sigma(~1 unit) * span(0.8 m) = 8 cm per coordinate, E|diff| ~ 9 cm: expect ~2x.
+    assert _variation(high) > 1.5 * _variation(low)
 
 
 def test_pause_stops_frames_and_resume_restarts_them(live):

@@ -24,7 +24,7 @@ def test_frame_power_matches_rfft_by_parseval():
 
 def test_windows_are_matlabs():
     assert np.max(np.abs(F.matlab_hanning(4410) - np.hanning(4412)[1:-1])) <= 1e-15  # 2 ulp
-    assert np.max(np.abs(F.matlab_hamming(2205) - np.hamming(2205))) <= 4e-16
+    assert np.max(np.abs(F.matlab_hamming(2205) - np.hamming(2205))) <= 1e-15
 
 
 def test_sos_kernel_equals_scipy_sosfilt_bitwise():

@@ -1,0 +1,375 @@
+"""The live web viewer: one small page and a WebSocket stream of every emitted frame.
+
+`Viewer(listen, allow).start()` serves, from its own thread and asyncio loop (websockets),
+`GET /` -> engine/web/index.html and `/ws` -> the frame stream and the control channel. The
+engine's frame thread never waits on it:
+
+- `on_frame(engine, index, pose, features)` (an Engine listener, called once per emitted frame)
+  returns at once when no client is connected; otherwise it encodes the frame once (FRAME_FLOATS
+  float64, below), appends it to a bounded deque and wakes the asyncio loop only if no wake-up
+  is already pending. The loop copies each frame into every client's bounded queue; a client
+  whose queue is full (it fell CLIENT_QUEUE_FRAMES behind) or whose socket fails is dropped.
+- Control messages from the page, JSON `{"address": "/dancer/temperature", "args": [0.8]}`, go
+  into a bounded thread-safe deque; `poll(engine)` (an Engine poller, run between frames where
+  ControlPort.poll runs) applies them through engine.control's CONTROL_TABLE, the same checks
+  and handlers as OSC control. Errors come back as `{"type": "reply", "address":
+  "/dancer/error", "args": [text]}`, `/dancer/status` as `{"type": "reply", "address":
+  "/dancer/status", "args": [frame, fps, mode, temperature, sigma_temperature, overruns]}`, and
+  after every accepted change all clients get `{"type": "state", ...}`.
+
+Binary frame message, little-endian float64 (FRAME_FLOATS = 77):
+  [0] frame index, [1] engine fps, [2] step ms of the previous frame, [3] temperature,
+  [4] sigma_temperature, [5] overruns, [6] paused (0/1), [7] mode (0 follow, 1 generate),
+  [8:11] raw features, [11:77] pose, metres, Z up, joint order of the contract.
+
+Access: bound to 127.0.0.1 unless told; a non-loopback bind needs `allow` (the OSC control
+port's rule, engine.control.parse_allow); connections from outside the allow-list get 403, and a
+WebSocket whose Origin is not this server's own page gets 403 (no cross-site control).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import ipaddress
+import json
+import logging
+import socket
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import UsageError
+
+DEFAULT_VIEW = "127.0.0.1:8030"
+WEB_DIR = Path(__file__).resolve().parent / "web"
+WS_PATH = "/ws"
+FRAME_FLOATS = 77  # 11 header/feature values + 66 pose coordinates
+HEADER_FLOATS = 8
+PENDING_FRAMES = 8  # frames handed over but not yet fanned out (the loop keeps up in practice)
+CLIENT_QUEUE_FRAMES = 60  # 2 s of frames: a client this far behind is dropped
+MAX_CLIENTS = 32
+CONTROL_QUEUE = 256  # control messages waiting for the frame thread; the oldest are dropped
+CONTROL_PER_TICK = 16  # applied per frame at most, so a flood costs a bounded slice of a frame
+MAX_MESSAGE_BYTES = 4096  # a control message is a few dozen bytes
+START_TIMEOUT_S = 5.0
+CLOSE_TIMEOUT_S = 0.5  # closing handshake wait per client, so stopping stays well under a second
+MODE_CODES = {"follow": 0.0, "generate": 1.0}
+PREFIX = "/dancer"
+
+log = logging.getLogger("dancer.viewer")
+
+
+def _host_ip(listen: str) -> tuple[str, int]:
+    from engine.osc_out import parse_hostport
+    host, port = parse_hostport(listen, "--view", allow_zero=True)
+    try:
+        return socket.gethostbyname(host), port
+    except OSError:
+        raise UsageError(f"--view {listen}: unknown host {host!r}") from None
+
+
+class _Client:
+    def __init__(self, ws):
+        self.ws = ws
+        self.queue: asyncio.Queue = asyncio.Queue(maxsize=CLIENT_QUEUE_FRAMES)
+        self.dropped = False
+
+
+class Viewer:
+    """listen 'HOST:PORT' (port 0: any free one); allow: list of ip_network or None.
+
+    After start(): .address (host, port), .url; .stats counters. close() stops within ~1 s.
+    """
+
+    def __init__(self, listen: str = DEFAULT_VIEW, allow: list | None = None):
+        self.listen = listen
+        ip, self.port = _host_ip(listen)
+        self.host = ip
+        self.allow = list(allow or [])
+        if not ipaddress.ip_address(ip).is_loopback and not self.allow:
+            raise UsageError(f"--view {listen}: a non-loopback address needs --allow CIDR[,CIDR]")
+        if not self.allow:
+            self.allow = [ipaddress.ip_network("127.0.0.0/8")]
+        self.page = (WEB_DIR / "index.html").read_bytes()
+        self.address: tuple[str, int] | None = None
+        self.stats = {"clients": 0, "connected": 0, "dropped_slow": 0, "dropped_error": 0, "denied": 0,
+                      "frames": 0, "control": 0, "control_dropped": 0}
+        self._clients: list[_Client] = []  # mutated only on the asyncio thread; read (len) anywhere
+        self._pending: collections.deque = collections.deque(maxlen=PENDING_FRAMES)
+        self._wake_pending = False
+        self._control: collections.deque = collections.deque(maxlen=CONTROL_QUEUE)
+        self._buf = np.zeros(FRAME_FLOATS, "<f8")
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._stop: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+
+    # ----- life cycle (any thread) ------------------------------------------------------------
+
+    @property
+    def url(self) -> str:
+        host, port = self.address
+        return f"http://{host}:{port}/"
+
+    def start(self) -> "Viewer":
+        self._thread = threading.Thread(target=self._run, name="dancer-viewer", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(START_TIMEOUT_S):
+            raise UsageError(f"--view {self.listen}: the viewer did not start")
+        if self._error is not None:
+            exc = self._error
+            reason = getattr(exc, "strerror", None) or str(exc)
+            raise UsageError(f"--view {self.listen}: cannot listen ({reason})")
+        return self
+
+    def attach(self, engine) -> "Viewer":
+        """Hook into an Engine: frames out (listeners), control in (pollers)."""
+        engine.listeners.append(self.on_frame)
+        engine.pollers.append(self.poll)
+        return self
+
+    def close(self) -> None:
+        loop, thread = self._loop, self._thread
+        if loop is not None and thread is not None and thread.is_alive():
+            try:
+                loop.call_soon_threadsafe(self._stop.set)
+            except RuntimeError:
+                pass  # loop already closed
+            thread.join(2 * CLOSE_TIMEOUT_S + 0.5)
+
+    # ----- the frame thread -------------------------------------------------------------------
+
+    def on_frame(self, engine, index: int, pose, features) -> None:
+        """Engine listener: pose (66,) metres, features (3,) raw. Never blocks."""
+        if not self._clients:
+            return
+        buf = self._buf
+        n = engine.frame
+        buf[0] = index
+        buf[1] = engine.fps()
+        buf[2] = engine.step_ms[(n - 1) % len(engine.step_ms)] if n else 0.0
+        buf[3] = engine.temperature
+        buf[4] = engine.sigma_temperature
+        buf[5] = engine.clock.overruns
+        buf[6] = 1.0 if engine.paused else 0.0
+        buf[7] = MODE_CODES.get(engine.mode, -1.0)
+        buf[8:11] = features
+        buf[11:] = pose
+        self._pending.append(buf.tobytes())
+        self.stats["frames"] += 1
+        if not self._wake_pending:
+            self._wake_pending = True
+            try:
+                self._loop.call_soon_threadsafe(self._fan_out)
+            except RuntimeError:
+                pass  # the loop is closing
+
+    def poll(self, engine, max_messages: int = CONTROL_PER_TICK) -> int:
+        """Engine poller: apply up to max_messages queued page controls; returns how many."""
+        n = 0
+        changed = False
+        while n < max_messages and self._control:
+            client, address, args = self._control.popleft()
+            n += 1
+            self.stats["control"] += 1
+            reply, did_change = dispatch(engine, address, args)
+            changed |= did_change
+            if reply is not None:
+                self._send_text(client, json.dumps({"type": "reply", "address": reply[0], "args": reply[1]}))
+        if changed:
+            self._send_text(None, json.dumps(state_message(engine)))
+        return n
+
+    def _send_text(self, client, text: str) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._queue_text, client, text)
+        except RuntimeError:
+            pass
+
+    # ----- the asyncio thread -----------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as exc:  # noqa: BLE001 - reported to start() or logged
+            if not self._ready.is_set():
+                self._error = exc
+                self._ready.set()
+            else:
+                log.exception("viewer thread failed")
+
+    async def _main(self) -> None:
+        from websockets.asyncio.server import serve
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        try:
+            server = await serve(self._handler, self.host, self.port, process_request=self._process_request,
+                                 compression=None, max_size=MAX_MESSAGE_BYTES, close_timeout=CLOSE_TIMEOUT_S,
+                                 logger=log, reuse_address=True)
+        except OSError as exc:
+            self._error = exc
+            self._ready.set()
+            return
+        self.address = server.sockets[0].getsockname()[:2]
+        self._ready.set()
+        try:
+            await self._stop.wait()
+        finally:
+            server.close()
+            try:
+                await asyncio.wait_for(server.wait_closed(), 2 * CLOSE_TIMEOUT_S)
+            except asyncio.TimeoutError:
+                pass
+
+    def _allowed(self, remote) -> bool:
+        try:
+            ip = ipaddress.ip_address(remote[0])
+        except (TypeError, ValueError, IndexError):
+            return False
+        return any(ip in net for net in self.allow)
+
+    def _process_request(self, connection, request):
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        def respond(code, reason, body=b"", content_type="text/plain; charset=utf-8"):
+            headers = Headers([("Content-Type", content_type), ("Content-Length", str(len(body))),
+                               ("Cache-Control", "no-store"), ("Connection", "close")])
+            return Response(code, reason, headers, body)
+
+        if not self._allowed(connection.remote_address):
+            self.stats["denied"] += 1
+            return respond(403, "Forbidden", b"not in the --allow list\n")
+        path = request.path.split("?", 1)[0]
+        if path == WS_PATH:
+            origin = request.headers.get("Origin")
+            host = request.headers.get("Host")
+            if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
+                self.stats["denied"] += 1
+                return respond(403, "Forbidden", b"cross-origin viewer connections are refused\n")
+            if len(self._clients) >= MAX_CLIENTS:
+                return respond(503, "Service Unavailable", b"too many viewers\n")
+            return None  # go on with the WebSocket handshake
+        if path in ("/", "/index.html"):
+            return respond(200, "OK", self.page, "text/html; charset=utf-8")
+        if path == "/favicon.ico":
+            return respond(204, "No Content")
+        return respond(404, "Not Found", b"not found\n")
+
+    def _fan_out(self) -> None:
+        self._wake_pending = False  # before draining: a frame appended from now on wakes us again
+        pending = self._pending
+        while pending:
+            message = pending.popleft()
+            for client in self._clients:
+                if client.dropped:
+                    continue
+                try:
+                    client.queue.put_nowait(message)
+                except asyncio.QueueFull:
+                    self._drop(client, slow=True)
+
+    def _queue_text(self, client, text: str) -> None:
+        for c in self._clients if client is None else [client]:
+            if c.dropped:
+                continue
+            try:
+                c.queue.put_nowait(text)
+            except asyncio.QueueFull:
+                self._drop(c, slow=True)
+
+    def _drop(self, client: _Client, slow: bool) -> None:
+        if client.dropped:
+            return
+        client.dropped = True
+        self.stats["dropped_slow" if slow else "dropped_error"] += 1
+        if client in self._clients:
+            self._clients = [c for c in self._clients if c is not client]  # readers see a whole list
+            self.stats["clients"] = len(self._clients)
+        # abort without a closing handshake: a slow client would make us wait for it
+        transport = getattr(client.ws, "transport", None)
+        if transport is not None:
+            transport.abort()
+
+    async def _handler(self, ws) -> None:
+        client = _Client(ws)
+        await ws.send(json.dumps(hello_message()))
+        self._clients = self._clients + [client]
+        self.stats["clients"] = len(self._clients)
+        self.stats["connected"] += 1
+        sender = asyncio.create_task(self._sender(client))
+        try:
+            async for message in ws:
+                self._receive(client, message)
+        except Exception:  # noqa: BLE001 - a broken client is dropped, nothing else
+            pass
+        finally:
+            sender.cancel()
+            if client in self._clients:
+                self._clients = [c for c in self._clients if c is not client]
+                self.stats["clients"] = len(self._clients)
+
+    async def _sender(self, client: _Client) -> None:
+        try:
+            while True:
+                await client.ws.send(await client.queue.get())
+        except asyncio.CancelledError:
+            raise
+        except Exception:  # noqa: BLE001 - closed or broken socket
+            self._drop(client, slow=False)
+
+    def _receive(self, client: _Client, message) -> None:
+        try:
+            if isinstance(message, bytes):
+                raise ValueError("control messages are JSON text")
+            data = json.loads(message)
+            if not isinstance(data, dict) or not isinstance(data.get("address"), str):
+                raise ValueError('expected {"address": "/dancer/...", "args": [...]}')
+            args = data.get("args", [])
+            if not isinstance(args, list):
+                raise ValueError("args must be a list")
+        except ValueError as exc:
+            self._queue_text(client, json.dumps({"type": "reply", "address": PREFIX + "/error",
+                                                 "args": [f"bad control message: {exc}"[:200]]}))
+            return
+        if len(self._control) == self._control.maxlen:
+            self.stats["control_dropped"] += 1
+        self._control.append((client, data["address"], args))
+
+
+# ----- pure helpers ---------------------------------------------------------------------------
+
+def dispatch(engine, address: str, args: list) -> tuple[tuple[str, list] | None, bool]:
+    """One control message through engine.control's table (the OSC port's checks and handlers).
+
+    -> (reply (address, args) or None, whether the engine changed).
+    """
+    from engine.control import CONTROL_TABLE
+    entry = CONTROL_TABLE.get(address[len(PREFIX):]) if address.startswith(PREFIX + "/") else None
+    if entry is None:
+        return (PREFIX + "/error", [f"unknown address {address}"[:200]]), False
+    check, handler = entry
+    try:
+        checked = check(list(args))
+    except ValueError as exc:
+        return (PREFIX + "/error", [f"{address}: {exc}"[:200]]), False
+    if handler is None:
+        return (PREFIX + "/status", list(engine.status())), False
+    handler(engine, *checked)
+    return None, True
+
+
+def state_message(engine) -> dict:
+    return {"type": "state", "frame": int(engine.frame), "mode": engine.mode, "paused": bool(engine.paused),
+            "temperature": float(engine.temperature), "sigma_temperature": float(engine.sigma_temperature)}
+
+
+def hello_message() -> dict:
+    from engine.features import FEATURE_NAMES
+    from engine.skeleton import BONES, JOINTS
+    return {"type": "hello", "joints": list(JOINTS), "bones": [list(map(int, b)) for b in BONES],
+            "features": list(FEATURE_NAMES), "frame_floats": FRAME_FLOATS, "header_floats": HEADER_FLOATS,
+            "modes": list(MODE_CODES)}
