@@ -20,6 +20,7 @@ from engine.errors import UsageError
 
 DEMO_OUT = "127.0.0.1:9000"
 DEMO_IN = "127.0.0.1:9001"
+DEMO_VIEW = "127.0.0.1:8030"
 MUSIC = ("slow_75", "house_120")  # first half, second half
 JOIN_FADE_S = 0.05  # seconds of fade either side of the change, so it is a beat change, not a click
 GIF_FPS = 15  # the animation keeps every other frame: half the file, still smooth
@@ -40,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", help="ONNX model (default: the shipped models/default.onnx)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--osc-out", default=DEMO_OUT, metavar="HOST:PORT")
+    parser.add_argument("--view", default=DEMO_VIEW, metavar="HOST:PORT", help=f"live web viewer (default {DEMO_VIEW})")
+    parser.add_argument("--no-view", action="store_true", help="do not serve the live web viewer")
 
 
 def make_music(seconds: float, seed: int = 0) -> np.ndarray:
@@ -85,6 +88,16 @@ def main(args: argparse.Namespace) -> int:
     recorder = MemoryRecorder()
     engine = Engine(model, sampler_mod.MixtureSampler(seed=args.seed), source=ArraySource(music, SAMPLE_RATE),
                     sender=OscSender([dest]), encoder=FrameEncoder(), control=control, recorder=recorder)
+    viewer = None
+    if not args.no_view:
+        from engine.viewer import Viewer
+        viewer = Viewer(args.view)  # a bad address is a usage error; a busy port is not
+        try:
+            viewer.start().attach(engine)
+            print(f"watch live: {viewer.url}", file=sys.stderr)
+        except UsageError as exc:
+            print(f"no live viewer ({exc}); the demo still dances", file=sys.stderr)
+            viewer = None
     stop = {"flag": False}
     old = {s: signal.signal(s, lambda *_: stop.__setitem__("flag", True)) for s in (signal.SIGINT, signal.SIGTERM)}
     print(f"dancing for {args.seconds:g} s to {MUSIC[0]} then {MUSIC[1]}; OSC to {args.osc_out}", file=sys.stderr)
@@ -97,6 +110,8 @@ def main(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
         if control is not None:
             control.close()
+        if viewer is not None:
+            viewer.close()
     motion = np.stack(recorder.poses).reshape(-1, 22, 3)
     np.save(out / "motion.npy", motion)
     np.save(out / "features.npy", np.stack(recorder.features))

@@ -54,6 +54,10 @@ class Engine:
         self.model, self.sampler = model, sampler
         self.source, self.sender, self.encoder, self.control = source, sender, encoder, control
         self.recorder = recorder
+        # frame listeners: f(engine, frame_index, pose (66,) metres, features (3,)) once per emitted
+        # frame (engine.viewer); pollers: f(engine) between frames, where the control port is read
+        self.listeners: list = []
+        self.pollers: list = []
         self.mode = mode
         self.temperature, self.sigma_temperature = float(temperature), float(sigma_temperature)
         self.paused = False
@@ -189,6 +193,8 @@ class Engine:
             self.sender.send(self.encoder.bundle(self.frame, pose, feats))
         if self.recorder is not None:
             self.recorder.append(pose, feats)
+        for listener in self.listeners:
+            listener(self, self.frame, pose, feats)
         end = time.perf_counter()
         i = self.frame % TIMING_FRAMES
         self.step_ms[i] = (end - start) * 1e3
@@ -198,7 +204,8 @@ class Engine:
     # ----- loops ------------------------------------------------------------------------------
 
     def run(self, seconds: float | None = None, should_stop=lambda: False, report=None) -> None:
-        """Real time until `seconds` of clock time have passed or should_stop() is true.
+        """Real time until `seconds` of clock time have passed, should_stop() is true or a file
+        source has played to its end.
 
         report(engine) is called about every REPORT_S seconds, after a frame's send.
         """
@@ -210,11 +217,15 @@ class Engine:
             self.tick(t_s)
             if self.control is not None:
                 self.control.poll(self)
+            for poll in self.pollers:
+                poll(self)
             if report is not None and t_s >= next_report:
                 report(self)
                 next_report = t_s + REPORT_S
             if should_stop() or (seconds is not None and (k + 1) / FPS >= seconds - 1e-9):
                 break
+            if getattr(self.source, "finished", False):
+                break  # an audio FILE without --loop has played to its end
             k = self.clock.wait_next()
 
     def run_offline(self, features: np.ndarray, progress=None) -> np.ndarray:

@@ -34,11 +34,12 @@ DEFAULTS = {
     "model": None, "audio": "noise", "device": None, "osc_out": ["127.0.0.1:9000"], "osc_in": "127.0.0.1:9001",
     "allow": None, "mode": "generate", "prime": None, "temperature": 1.0, "sigma_temperature": 1.0, "seed": 0,
     "seconds": None, "record": None, "no_joints": False, "up": "z", "units": "m", "loop": False, "threads": 1,
+    "view": None,
 }
 TYPES = {"model": str, "audio": str, "device": (str, int), "osc_out": list, "osc_in": str, "allow": str,
          "mode": str, "prime": str, "temperature": (int, float), "sigma_temperature": (int, float), "seed": int,
          "seconds": (int, float), "record": str, "no_joints": bool, "up": str, "units": str, "loop": bool,
-         "threads": int}
+         "threads": int, "view": str}
 
 
 class NpyAppender:
@@ -134,6 +135,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--loop", action="store_true", default=None, help="loop an audio FILE")
     a("--config", metavar="FILE.toml", help="options from a TOML file")
     a("--threads", type=int, help="onnxruntime intra-op threads (default 1)")
+    a("--view", nargs="?", const="127.0.0.1:8030", metavar="HOST:PORT",
+      help="serve the live web viewer (default address 127.0.0.1:8030; non-loopback needs --allow)")
 
 
 def load_config(path: str) -> dict:
@@ -276,8 +279,14 @@ def main(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     engine = None
+    viewer = None
     try:
         engine = build_engine(opts)
+        if opts["view"]:
+            from engine.control import parse_allow
+            from engine.viewer import Viewer
+            viewer = Viewer(opts["view"], allow=parse_allow(opts["allow"])).start().attach(engine)
+            print(f"event=view url={viewer.url}", file=sys.stderr, flush=True)
         if opts["record"]:
             recorder = engine.recorder = Recorder(opts["record"])
         engine.source.start()
@@ -294,6 +303,8 @@ def main(args: argparse.Namespace) -> int:
             engine.source.stop()
             if engine.control is not None:
                 engine.control.close()
+        if viewer is not None:
+            viewer.close()
         if recorder is not None:
             recorder.close()
     return 0

@@ -206,7 +206,7 @@ class MicSource(Source):
         self._stopping = False
         self._reopen_thread = None
         self._last_t = None
-        self.stats.update({"callbacks": 0, "lost": 0})
+        self.stats.update({"callbacks": 0, "lost": 0, "ring_overflows": 0})
 
     def _callback(self, indata, frames, time_info, status) -> None:
         # PortAudio's thread: copy and count, nothing else.
@@ -256,7 +256,7 @@ class MicSource(Source):
             n = 0 if last is None else int(max(0.0, t_s - last) * self.sample_rate)
             self.ring.pull()  # discard whatever arrived half-way
             return np.zeros((min(n, int(MAX_READ_S * self.sample_rate)), self.channels), np.float32)
-        self.stats["overflows"] = max(self.stats["overflows"], self.ring.overflows)
+        self.stats["ring_overflows"] = self.ring.overflows  # the engine fell > RING_S behind
         return self.ring.pull()
 
     def stop(self) -> None:

@@ -6,12 +6,13 @@ engine's frame thread never waits on it:
 
 - `on_frame(engine, index, pose, features)` (an Engine listener, called once per emitted frame)
   returns at once when no client is connected; otherwise it encodes the frame once (FRAME_FLOATS
-  float64, below), appends it to a bounded deque and wakes the asyncio loop only if no wake-up
-  is already pending. The loop copies each frame into every client's bounded queue; a client
-  whose queue is full (it fell CLIENT_QUEUE_FRAMES behind) or whose socket fails is dropped.
+  float64, below) and appends it to a bounded deque. `poll(engine)` (an Engine poller, run
+  between frames) wakes the asyncio loop if frames are waiting and no wake-up is pending, so the
+  sends happen in the frame's idle time, never inside its compute. The loop copies each frame
+  into every client's bounded queue; a client whose queue is full (it fell CLIENT_QUEUE_FRAMES
+  behind) or whose socket fails is dropped.
 - Control messages from the page, JSON `{"address": "/dancer/temperature", "args": [0.8]}`, go
-  into a bounded thread-safe deque; `poll(engine)` (an Engine poller, run between frames where
-  ControlPort.poll runs) applies them through engine.control's CONTROL_TABLE, the same checks
+  into a bounded thread-safe deque; `poll(engine)` (where ControlPort.poll runs) applies them through engine.control's CONTROL_TABLE, the same checks
   and handlers as OSC control. Errors come back as `{"type": "reply", "address":
   "/dancer/error", "args": [text]}`, `/dancer/status` as `{"type": "reply", "address":
   "/dancer/status", "args": [frame, fps, mode, temperature, sigma_temperature, overruns]}`, and
@@ -50,6 +51,11 @@ HEADER_FLOATS = 8
 PENDING_FRAMES = 8  # frames handed over but not yet fanned out (the loop keeps up in practice)
 CLIENT_QUEUE_FRAMES = 60  # 2 s of frames: a client this far behind is dropped
 MAX_CLIENTS = 32
+# Kernel send buffer per client. Fixed, not autotuned (up to megabytes), so a client that stops
+# reading is found within seconds: ~2x this (the kernel doubles it) + WRITE_LIMIT_BYTES +
+# CLIENT_QUEUE_FRAMES frames, about 6 s of frames at 30 Hz.
+SEND_BUFFER_BYTES = 32 * 1024
+WRITE_LIMIT_BYTES = 16 * 1024  # websockets' own buffer before send() waits
 CONTROL_QUEUE = 256  # control messages waiting for the frame thread; the oldest are dropped
 CONTROL_PER_TICK = 16  # applied per frame at most, so a flood costs a bounded slice of a frame
 MAX_MESSAGE_BYTES = 4096  # a control message is a few dozen bytes
@@ -106,6 +112,7 @@ class Viewer:
         self._stop: asyncio.Event | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
+        self._engine = None  # read from the asyncio thread only for the hello message
 
     # ----- life cycle (any thread) ------------------------------------------------------------
 
@@ -127,6 +134,7 @@ class Viewer:
 
     def attach(self, engine) -> "Viewer":
         """Hook into an Engine: frames out (listeners), control in (pollers)."""
+        self._engine = engine
         engine.listeners.append(self.on_frame)
         engine.pollers.append(self.poll)
         return self
@@ -160,15 +168,19 @@ class Viewer:
         buf[11:] = pose
         self._pending.append(buf.tobytes())
         self.stats["frames"] += 1
-        if not self._wake_pending:
+        # No wake-up here: waking the loop is a syscall that drops the GIL, and the asyncio
+        # thread would then run its sends inside this frame's compute. poll() wakes it instead,
+        # after the frame is out, so the fan-out runs in the frame's idle time.
+
+    def poll(self, engine, max_messages: int = CONTROL_PER_TICK) -> int:
+        """Engine poller, between frames: hand the frames over to the asyncio thread, then apply
+        up to max_messages queued page controls; returns how many controls."""
+        if self._pending and not self._wake_pending:
             self._wake_pending = True
             try:
                 self._loop.call_soon_threadsafe(self._fan_out)
             except RuntimeError:
                 pass  # the loop is closing
-
-    def poll(self, engine, max_messages: int = CONTROL_PER_TICK) -> int:
-        """Engine poller: apply up to max_messages queued page controls; returns how many."""
         n = 0
         changed = False
         while n < max_messages and self._control:
@@ -208,6 +220,7 @@ class Viewer:
         try:
             server = await serve(self._handler, self.host, self.port, process_request=self._process_request,
                                  compression=None, max_size=MAX_MESSAGE_BYTES, close_timeout=CLOSE_TIMEOUT_S,
+                                 write_limit=WRITE_LIMIT_BYTES,
                                  logger=log, reuse_address=True)
         except OSError as exc:
             self._error = exc
@@ -296,7 +309,13 @@ class Viewer:
 
     async def _handler(self, ws) -> None:
         client = _Client(ws)
-        await ws.send(json.dumps(hello_message()))
+        sock = ws.transport.get_extra_info("socket") if ws.transport is not None else None
+        if sock is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+        hello = hello_message()
+        if self._engine is not None:
+            hello["state"] = state_message(self._engine)
+        await ws.send(json.dumps(hello))
         self._clients = self._clients + [client]
         self.stats["clients"] = len(self._clients)
         self.stats["connected"] += 1

@@ -11,7 +11,8 @@ Export checks its own result before the file appears at --out:
 - onnx.checker on the graph;
 - parity: a PARITY_STEPS rollout from the zero state through PyTorch and through onnxruntime (the
   engine's own `DancerModel`), each feeding back its own state, inputs from the prime; the largest
-  absolute difference in mu, sigma, pi_logits and the states must stay below FP32_PARITY_MAX;
+  difference in mu, sigma, pi_logits (absolute) and the states (relative to max(1, |state|))
+  must stay below FP32_PARITY_MAX;
 - with --int8 (onnxruntime dynamic quantisation, int8 weights): parity on mu below INT8_MU_MAX, and
   the mean joint speed of a seeded sampled rollout within INT8_SPEED_REL_MAX of the fp32 model's.
 A failed check is an internal failure: a one-line reason on stderr, exit status 1, no output file.
@@ -340,8 +341,20 @@ def onnx_rollout(path: str | os.PathLike, frames: np.ndarray, desc: str | None =
 
 
 def parity_figures(reference: dict, candidate: dict) -> dict[str, float]:
-    """Largest |difference| per output over the whole rollout (normalised units; states raw)."""
-    return {key: float(np.max(np.abs(reference[key].astype(np.float64) - candidate[key]))) for key in reference}
+    """Largest difference per output over the whole rollout.
+
+    Outputs (normalised pose units) are compared absolutely. States are compared relative to
+    max(1, |reference|): trained LSTM cell states reach |c| of a few hundred, where float32 itself
+    rounds at ~1e-5 absolute, so an absolute 1e-4 bound would fail two correct implementations.
+    """
+    figures = {}
+    for key in reference:
+        ref = reference[key].astype(np.float64)
+        diff = np.abs(ref - candidate[key])
+        if key == "state":
+            diff = diff / np.maximum(1.0, np.abs(ref))
+        figures[key] = float(np.max(diff))
+    return figures
 
 
 def mean_joint_speed(path: str | os.PathLike, checkpoint: dict, steps: int = MOTION_CHECK_STEPS,

@@ -1,15 +1,29 @@
 """`dancer train`: fit the LSTM-MDN on a dataset folder. Reads top to bottom: config, data, model,
 optimiser, loop, evaluation, checkpoint.
 
-    dancer train --data DIR --preset small|paper --out RUN_DIR [--epochs N] [--patience 10] ...
+    dancer train --data DIR --preset small|paper --out RUN_DIR [--epochs N] [--patience 10]
+                 [--auto-condition GT,GEN [--auto-condition-warmup EPOCHS]] ...
     torchrun --nproc-per-node N -m engine.cli train --data DIR ...   (the same command, distributed)
 
 Writes RUN_DIR/best.pt (lowest validation NLL), last.pt (end of the latest epoch; --resume continues
-from it), metrics.csv (epoch, train_nll, val_nll, val_nll_shuffled_audio, seconds) and
-learning_curve.png. NLL is nats per frame (summed over the 66 pose coordinates, normalised units).
+from it), metrics.csv (epoch, train_nll, val_nll, val_nll_shuffled_audio, val_gen_hand_flux_r, seconds)
+and learning_curve.png. NLL is nats per frame (summed over the 66 pose coordinates, normalised units).
 
 `val_nll_shuffled_audio` scores the validation recordings with another validation recording's
 audio features: the gap to `val_nll` is what the audio is worth to the model (> 0: it listens).
+`val_gen_hand_flux_r` lets the model dance on its own: for the first GEN_CHECK_RECORDINGS validation
+recordings it is primed with GEN_CHECK_PRIME_FRAMES true frames, then runs GEN_CHECK_FRAMES frames on
+its own samples while hearing the recording's features, and the column is the mean Pearson r of the
+generated hand speed with the high-band flux `lag` earlier (export.measures.coupling_r; the lag is
+the dataset manifest's hand_speed~flux_high coupling lag, else HAND_FLUX_LAG_S). Empty when the
+validation recordings are too short. The synthetic data's own r is ~0.94; a model that ignores the
+audio scores ~0.
+
+--auto-condition GT,GEN (Zhou et al. 2018): in every training sequence, GT frames whose input pose
+is the truth alternate with GEN frames whose input pose is the model's own prediction from the
+previous frame, so the model learns to recover from its own errors and must use the audio to know
+where the dance goes. See `rollout`. --auto-condition-warmup E ramps GEN from 0 to its value
+linearly over the first E epochs' worth of updates.
 
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
@@ -17,7 +31,11 @@ updates at any world size up to float rounding. Rank 0 alone writes files.
 
 Defaults are sized for the small preset on the synthetic dataset (47 training recordings of 1800
 frames) on 2 CPU cores: stride 20 gives 3525 windows of 300 frames, 1.06 M frames per epoch,
-about 2.2 minutes per epoch at one thread (~8 000 frames/s); 10 epochs fit in ~22 minutes.
+about 2.2 minutes per epoch at one thread (~8 000 frames/s measured on an idle core; ~13 000
+with --threads 2); 10 epochs fit in ~22 minutes. Stride 1 (the paper's 70 500 windows) would be
+20x longer per epoch for the same number of updates per minute. Pose noise 0.02 (normalised
+units) is about 2/3 of the synthetic data's per-frame change (std 0.03), so the last frame no
+longer gives the next one away and the audio features are worth more to the model.
 """
 
 from __future__ import annotations
@@ -35,14 +53,21 @@ import numpy as np
 import torch
 from torch import nn
 
+from engine import normalise
 from engine.errors import UsageError
+from export import measures
 from export.dataset import FPS, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 
 SAMPLE_RATE = 44_100  # Hz, the features' core rate (engine.features.SAMPLE_RATE)
 PRIME_FRAMES = 300  # frames of a held-out recording stored as the model's prime (10 s at 30 Hz)
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
-METRIC_FIELDS = ("epoch", "train_nll", "val_nll", "val_nll_shuffled_audio", "seconds")
+METRIC_FIELDS = ("epoch", "train_nll", "val_nll", "val_nll_shuffled_audio", "val_gen_hand_flux_r", "seconds")
+GEN_CHECK_RECORDINGS = 2  # validation recordings danced freely after each epoch (one batch, ~1 s)
+GEN_CHECK_PRIME_FRAMES = 60  # 2 s of true frames before free running
+GEN_CHECK_FRAMES = 300  # 10 s of free running: long enough for several flux swings at 1 s smoothing
+GEN_CHECK_SEED = 0  # its own generator: the check never moves the training RNG stream
+HAND_FLUX_LAG_S = 0.3  # a dancer's reaction lag, the synthetic data's (manifest couplings) when absent
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,6 +89,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="std of Gaussian noise on input poses, normalised units (default 0.02)")
     parser.add_argument("--max-minutes", type=float, default=None,
                         help="wall-clock budget; training ends gracefully when it is spent")
+    parser.add_argument("--auto-condition", default=None, metavar="GT,GEN",
+                        help="auto-conditioning: alternate GT true-input frames with GEN frames fed the model's "
+                             "own prediction, e.g. 5,5 (default off)")
+    parser.add_argument("--auto-condition-warmup", type=float, default=0.0, metavar="EPOCHS",
+                        help="ramp GEN linearly from 0 to its value over this many epochs of updates (default 0)")
 
 
 # --- distributed -------------------------------------------------------------------------------
@@ -93,7 +123,144 @@ def _all_sum(values: list[float], world: int, device: torch.device) -> list[floa
     return t.tolist()
 
 
+# --- auto-conditioning -------------------------------------------------------------------------
+
+def mode_mean(pi_logits: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
+    """The mean of the most likely component: pi_logits (B, K), mu (B, K, D) -> (B, D)."""
+    k = pi_logits.argmax(dim=-1)
+    return mu[torch.arange(mu.shape[0], device=mu.device), k]
+
+
+def rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_frames: int,
+            noise: torch.Tensor | None = None):
+    """Auto-conditioned forward: x (B, T, 69) -> pi_logits (B, T, K), mu (B, T, K, 66), sigma (B, T, K, 66).
+
+    Frames cycle GT, GEN: frame t is a GEN frame when t mod (gt + gen) >= gt (frame 0 is always GT).
+    A GT frame's input is x[:, t] as given (the true pose, plus its pose noise); a GEN frame's pose
+    is the model's own prediction for it made at frame t - 1, plus `noise[:, t]` (B, T, 66), the
+    same pose noise a GT frame gets; its features stay x[:, t, 66:], the audio the model hears.
+    The outputs score the true next pose at every frame, GT and GEN alike, as in plain training.
+
+    The prediction fed back is the mean of the most likely component, not a sample: it is the
+    mixture's best single guess (what Zhou et al. feed, from a regression net), it draws no random
+    numbers (so the RNG stream, and with GEN = 0 the whole run, is the plain run's bit for bit), and
+    sampling noise enters anyway through the pose noise added to it. It is detached: the gradient
+    reaches the recurrent state through the LSTM as usual, but the loss cannot push predictions
+    towards poses that are merely easy to continue from (the scheduled-sampling choice, Bengio et
+    al. 2015). GT stretches run as one nn.LSTM call each; only GEN frames step (small preset, batch
+    32 x 300 frames, 5,5: 1.7x the plain update's time).
+    With gen_frames == 0 this is exactly `model(x)`.
+    """
+    if gen_frames == 0:
+        pi, mu, sigma, _ = model(x)
+        return pi, mu, sigma
+    pis, mus, sigmas = [], [], []
+    state = None
+    n_frames = x.shape[1]
+    t = 0
+    while t < n_frames:
+        end = min(t + gt_frames, n_frames)
+        pi, mu, sigma, state = model(x[:, t:end], state)
+        pis.append(pi), mus.append(mu), sigmas.append(sigma)
+        last_pi, last_mu = pi[:, -1], mu[:, -1]
+        t = min(end + gen_frames, n_frames)
+        for u in range(end, t):  # the GEN stretch
+            pose = mode_mean(last_pi, last_mu).detach()
+            if noise is not None:
+                pose = pose + noise[:, u]
+            last_pi, last_mu, sigma_u, state = model.step(torch.cat([pose, x[:, u, pose.shape[-1]:]], dim=-1), state)
+            pis.append(last_pi.unsqueeze(1)), mus.append(last_mu.unsqueeze(1)), sigmas.append(sigma_u.unsqueeze(1))
+    return torch.cat(pis, dim=1), torch.cat(mus, dim=1), torch.cat(sigmas, dim=1)
+
+
+class Rollout(nn.Module):
+    """`rollout` as one module call, so DistributedDataParallel sees one forward per update."""
+
+    def __init__(self, model: MDRNN):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x, gt_frames: int, gen_frames: int, noise=None):
+        return rollout(self.model, x, gt_frames, gen_frames, noise)
+
+
+def parse_auto_condition(text: str | None) -> tuple[int, int] | None:
+    """'GT,GEN' -> (gt >= 1, gen >= 0); None -> None (off). UsageError for anything else."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        gt, gen = (int(p) for p in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        gt = gen = None
+    if gt is None or gt < 1 or gen < 0:
+        raise UsageError(f"--auto-condition {text!r}: give GT,GEN frame counts, GT >= 1 and GEN >= 0 (e.g. 5,5)")
+    return gt, gen
+
+
+def gen_frames_at(step: int, gen_frames: int, warmup_steps: float) -> int:
+    """GEN length for update `step` (0-based): linear from 0 to gen_frames over warmup_steps updates."""
+    if warmup_steps <= 0:
+        return gen_frames
+    return int(math.floor(gen_frames * min(1.0, step / warmup_steps) + 0.5))
+
+
 # --- evaluation --------------------------------------------------------------------------------
+
+def _hand_flux_lag_s(manifest: dict) -> float:
+    for c in manifest.get("couplings") or []:
+        if isinstance(c, dict) and c.get("measure") == "hand_speed" and c.get("feature") == "flux_high":
+            return float(c.get("lag_s", HAND_FLUX_LAG_S))
+    return HAND_FLUX_LAG_S
+
+
+@torch.no_grad()
+def free_run(model: MDRNN, recordings, norms, device: torch.device, prime_frames: int = GEN_CHECK_PRIME_FRAMES,
+             gen_frames: int = GEN_CHECK_FRAMES, seed: int = GEN_CHECK_SEED):
+    """Prime on true frames, then dance on the model's own samples while hearing the true features.
+
+    recordings: each at least prime_frames + gen_frames long. The segment starts at
+    measures.VALID_FROM_FRAME where it fits (features before it cover silence), else at the end.
+    Returns (motion (N, gen_frames, 22, 3) metres, features (N, gen_frames, 3) raw, valid_from)
+    with valid_from the first generated frame whose features are valid for every recording.
+    """
+    was_training = model.training
+    model.eval()
+    span = prime_frames + gen_frames
+    starts = [min(measures.VALID_FROM_FRAME, r.n_frames - span) for r in recordings]
+    frames = torch.stack([torch.from_numpy(norms.frames(r.motion[s:s + span], r.features[s:s + span]))
+                          for r, s in zip(recordings, starts)]).to(device)
+    gen = torch.Generator(device=device).manual_seed(seed)
+    pi, mu, sigma, state = model(frames[:, :prime_frames])
+    pi, mu, sigma = pi[:, -1], mu[:, -1], sigma[:, -1]
+    rows = torch.arange(len(recordings), device=device)
+    poses = []
+    for t in range(prime_frames, span):
+        k = torch.multinomial(torch.softmax(pi, dim=-1), 1, generator=gen)[:, 0]
+        pose = mu[rows, k] + sigma[rows, k] * torch.randn(mu.shape[0], mu.shape[-1], generator=gen, device=device)
+        poses.append(pose)
+        pi, mu, sigma, state = model.step(torch.cat([pose, frames[:, t, pose.shape[-1]:]], dim=-1), state)
+    model.train(was_training)
+    units = torch.stack(poses, dim=1).cpu().numpy()
+    motion = normalise.unit_to_pose(units, norms.pose_min, norms.pose_max).reshape(len(recordings), gen_frames, 22, 3)
+    feats = np.stack([r.features[s + prime_frames:s + span] for r, s in zip(recordings, starts)])
+    valid_from = max(0, max(measures.VALID_FROM_FRAME - (s + prime_frames) for s in starts))
+    return motion, feats, valid_from
+
+
+def gen_hand_flux_r(model: MDRNN, recordings, norms, device: torch.device, lag_s: float = HAND_FLUX_LAG_S,
+                    prime_frames: int = GEN_CHECK_PRIME_FRAMES, gen_frames: int = GEN_CHECK_FRAMES,
+                    n_recordings: int = GEN_CHECK_RECORDINGS) -> float | None:
+    """Mean r(generated hand speed, high-band flux lag_s earlier) over free runs; None if too short."""
+    recs = [r for r in recordings if r.n_frames >= prime_frames + gen_frames][:n_recordings]
+    if not recs:
+        return None
+    motion, feats, valid_from = free_run(model, recs, norms, device, prime_frames, gen_frames)
+    rs = [measures.coupling_r(m, f, "hand_speed", "flux_high", fps=FPS, lag_s=lag_s, valid_from=valid_from)
+          for m, f in zip(motion, feats)]
+    return float(np.mean(rs))
+
+
 
 @torch.no_grad()
 def evaluate(model: nn.Module, data: SequenceDataset, batch: int, rank: int, world: int,
@@ -135,8 +302,15 @@ def _plot(rows: list[dict], path: Path) -> None:
     ax.plot(epochs, [r["val_nll_shuffled_audio"] for r in rows], "o--", label="validation, shuffled audio")
     ax.set_xlabel("epoch")
     ax.set_ylabel("NLL per frame (nats)")
-    ax.legend()
+    ax.legend(loc="upper left")
     ax.grid(alpha=0.3)
+    gen = [(r["epoch"], r.get("val_gen_hand_flux_r")) for r in rows if r.get("val_gen_hand_flux_r") is not None]
+    if gen:  # the free-running check on its own scale, -1..1
+        ax2 = ax.twinx()
+        ax2.plot(*zip(*gen), "s:", color="tab:green", label="free-run r(hand speed, flux_high)")
+        ax2.set_ylim(-1, 1)
+        ax2.set_ylabel("Pearson r")
+        ax2.legend(loc="upper right")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=100)
@@ -148,14 +322,15 @@ def _read_metrics(path: Path) -> list[dict]:
     if not path.is_file():
         return []
     with path.open() as f:
-        return [{k: (int(v) if k == "epoch" else float(v)) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: (int(v) if k == "epoch" else None if v in (None, "") else float(v)) for k, v in row.items()}
+                for row in csv.DictReader(f)]
 
 
 def _write_metrics(rows: list[dict], path: Path) -> None:
     with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, restval="")
         writer.writeheader()
-        writer.writerows(rows)
+        writer.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
 
 
 def _prime(dataset, test, val) -> dict:
@@ -183,9 +358,22 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--pose-noise must be a non-negative number")
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise UsageError("--max-minutes must be positive")
+    parse_auto_condition(args.auto_condition)
+    if not (args.auto_condition_warmup >= 0 and math.isfinite(args.auto_condition_warmup)):
+        raise UsageError("--auto-condition-warmup must be a non-negative number of epochs")
 
 
 def main(args: argparse.Namespace) -> int:
+    # Run in-process (tests, notebooks), the global torch settings below must not leak out.
+    threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    try:
+        return _train(args)
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(deterministic)
+
+
+def _train(args: argparse.Namespace) -> int:
     _check_args(args)
     out = Path(args.out)
     if args.resume and not (out / "last.pt").is_file():
@@ -244,8 +432,10 @@ def main(args: argparse.Namespace) -> int:
     log(f"dancer train: preset {cfg.preset}, {count_parameters(model):,} parameters, hidden {list(cfg.hidden)}, "
         f"K={cfg.mixtures}; {len(train_set)} training sequences of {args.seq_len} frames (stride {args.stride}), "
         f"{len(val_set)} validation; device {device}, {world} process(es), {args.threads} thread(s) each")
-    ddp = (nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-           if world > 1 else model)
+    # DDP wraps the rollout, not the model: an auto-conditioned update calls the model many times.
+    net = Rollout(model)
+    ddp = (nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+           if world > 1 else net)
     # The same permutation at any world size (DistributedSampler with one replica when alone):
     # rank r's batch i holds global batch i's windows r, r + world, ..., so updates do not depend on it.
     sampler = torch.utils.data.DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True,
@@ -264,6 +454,12 @@ def main(args: argparse.Namespace) -> int:
               "dataset": {"id": dataset.id, "path": str(dataset.path.resolve()), "splits": dataset.splits()},
               "prime": _prime(dataset, test, val), "args": dict(vars(args))}
     budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
+    gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
+    warmup_steps = args.auto_condition_warmup * len(loader)
+    hand_flux_lag_s = _hand_flux_lag_s(dataset.manifest)
+    if gen_max:
+        log(f"auto-conditioning: {gt_frames} true-input frames, then {gen_max} fed the model's own prediction"
+            + (f", ramped over {args.auto_condition_warmup:g} epochs" if warmup_steps > 0 else ""))
 
     from tqdm import tqdm
 
@@ -277,9 +473,11 @@ def main(args: argparse.Namespace) -> int:
                    leave=False, dynamic_ncols=True)
         for x, y in bar:
             x, y = x.to(device), y.to(device)
+            noise = None
             if args.pose_noise > 0:  # lean less on exact history, more on the audio (making-audio-matter.md)
-                x = torch.cat([x[..., :66] + args.pose_noise * torch.randn_like(x[..., :66]), x[..., 66:]], dim=-1)
-            pi, mu, sigma, _ = ddp(x)
+                noise = args.pose_noise * torch.randn_like(x[..., :66])
+                x = torch.cat([x[..., :66] + noise, x[..., 66:]], dim=-1)
+            pi, mu, sigma = ddp(x, gt_frames, gen_frames_at(step, gen_max, warmup_steps), noise)
             s, n = mdn_nll_sum(pi, mu, sigma, y)
             optimizer.zero_grad(set_to_none=True)
             (s / n).backward()
@@ -307,6 +505,9 @@ def main(args: argparse.Namespace) -> int:
         epoch += 1
         val_nll = evaluate(model, val_set, args.batch_size, rank, world, device)
         val_shuf = evaluate(model, val_shuffled, args.batch_size, rank, world, device)
+        # Rank 0 alone: it writes the metrics, and the check is one small batch.
+        gen_r = (gen_hand_flux_r(model, val, norms, device, hand_flux_lag_s, GEN_CHECK_PRIME_FRAMES, GEN_CHECK_FRAMES)
+                 if is_main else None)
         train_nll = loss_sum / max(frame_sum, 1.0)
         if not math.isfinite(val_nll):
             print(f"dancer train: error: non-finite validation NLL at epoch {epoch}; "
@@ -316,7 +517,7 @@ def main(args: argparse.Namespace) -> int:
         improved = val_nll < best_val
         best_val, bad_epochs = (val_nll, 0) if improved else (best_val, bad_epochs + 1)
         row = {"epoch": epoch, "train_nll": train_nll, "val_nll": val_nll, "val_nll_shuffled_audio": val_shuf,
-               "seconds": time.monotonic() - t_epoch}
+               "val_gen_hand_flux_r": gen_r, "seconds": time.monotonic() - t_epoch}
         rows.append(row)
         if is_main:
             ckpt = {"config": asdict(cfg), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
@@ -328,7 +529,9 @@ def main(args: argparse.Namespace) -> int:
             _write_metrics(rows, metrics_path)
             _plot(rows, out / "learning_curve.png")
             tqdm.write(f"epoch {epoch}: train {train_nll:.3f}  val {val_nll:.3f}  shuffled audio {val_shuf:.3f} "
-                       f"(gap {val_shuf - val_nll:+.3f})  {row['seconds']:.0f} s{'  *best' if improved else ''}")
+                       f"(gap {val_shuf - val_nll:+.3f})"
+                       + (f"  free-run hand~flux r {gen_r:+.2f}" if gen_r is not None else "")
+                       + f"  {row['seconds']:.0f} s{'  *best' if improved else ''}")
     if is_main and status == 0:
         why = ("time budget spent" if out_of_time else
                f"no improvement for {args.patience} epochs" if bad_epochs >= args.patience else "epochs done")

@@ -89,6 +89,14 @@ def live(random_model_path):
     lv.close()
 
 
+def wait_for(cond, timeout=3.0):
+    """Control messages queue behind whatever is in the socket (64 packets per frame are read)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not cond():
+        time.sleep(0.02)
+    return cond()
+
+
 def _variation(frames):
     poses = np.array([f["/dancer/pose"] for _, f in frames])
     return np.abs(np.diff(poses, axis=0)).mean()
@@ -191,16 +199,21 @@ def test_garbage_flood_keeps_the_rhythm(live):
     assert live.control.stats["errors"] - errors0 > 100  # the flood really arrived
     assert live.control.stats["error_replies_dropped"] > 0  # and the replies were rate-limited
     assert live.engine.temperature == 1.0  # NaN temperature in the flood changed nothing
+    # let the loop drain what the flood left in the socket buffer before the next test
+    last = [-1]
+
+    def drained():
+        n, last[0] = last[0], live.control.stats["packets"]
+        return n == last[0]
+    wait_for(lambda: (time.sleep(0.1), drained())[1], timeout=5.0)
 
 
 @pytest.mark.skipif(shutil.which("oscsend") is None, reason="liblo-tools (oscsend) not installed")
 def test_oscsend_from_liblo_tools_sets_temperature(live):
-    subprocess.run(["oscsend", "localhost", str(live.port), "/dancer/temperature", "f", "0.25"], check=True, timeout=5)
-    time.sleep(0.15)
-    assert live.engine.temperature == pytest.approx(0.25)
-    subprocess.run(["oscsend", "localhost", str(live.port), "/dancer/temperature", "i", "1"], check=True, timeout=5)
-    time.sleep(0.15)
-    assert live.engine.temperature == 1.0
+    subprocess.run(["oscsend", "127.0.0.1", str(live.port), "/dancer/temperature", "f", "0.25"], check=True, timeout=5)
+    assert wait_for(lambda: live.engine.temperature == pytest.approx(0.25))
+    subprocess.run(["oscsend", "127.0.0.1", str(live.port), "/dancer/temperature", "i", "1"], check=True, timeout=5)
+    assert wait_for(lambda: live.engine.temperature == 1.0)
 
 
 def test_osc_feature_source_uses_the_newest_features(random_model_path):

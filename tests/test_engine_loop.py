@@ -7,7 +7,6 @@ import time
 import numpy as np
 import pytest
 
-from engine import features
 from engine.clock import FrameClock
 from engine.generate import generate
 from engine.loop import FPS, Engine

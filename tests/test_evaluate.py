@@ -8,7 +8,6 @@ and modes where it must) and the physics of the trivial predictors, not the mode
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
