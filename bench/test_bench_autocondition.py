@@ -1,6 +1,6 @@
 """Cost of an auto-conditioned training update against the plain one, measured in the same run.
 
-The small preset at one thread, a batch of 16 x 300 frames: `rollout` with GT,GEN (GT stretches as
+The small preset at one thread, the default batch of 32 x 300 frames: `rollout` with GT,GEN (GT stretches as
 one nn.LSTM call, GEN frames one step each) over the plain whole-sequence update. The task's budget
 is ~2-3x; measured 1.7x for 5,5 on a shared 2-core machine (32 x 300 frames, real data).
 
@@ -17,7 +17,7 @@ import torch
 from export.model import MDRNN, PRESETS, mdn_nll
 from export.train import rollout
 
-BATCH, SEQ_LEN = 16, 300
+BATCH, SEQ_LEN = 32, 300  # the default batch: per-step overhead is fixed, so a smaller batch costs relatively more
 ROUNDS = 3
 MAX_RATIO = 3.0  # the task's ceiling for an auto-conditioned epoch against a plain one
 

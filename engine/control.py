@@ -13,6 +13,7 @@ GIL contention with the frame step (docs/performance-notes.md).
 | /dancer/reset               | none                  | LSTM state back to the prime snapshot   |
 | /dancer/mode                | s follow|generate     |                                         |
 | /dancer/features            | 3 f finite            | features used when the source is `osc`  |
+| /dancer/prime               | i >= 0 (integral f ok) | switch to prime i of `--primes DIR`     |
 | /dancer/status              | none                  | reply /dancer/status i f s f f i:       |
 |                             |                       | frame, fps, mode, temperature,          |
 |                             |                       | sigma_temperature, overruns             |
@@ -175,6 +176,16 @@ def _check_features(args: list) -> tuple:
     return tuple(_number(v, f"feature {i}") for i, v in enumerate(args))
 
 
+def _check_index(args: list) -> tuple:
+    # Pd's [oscformat] sends floats, so an integral float is an index too
+    if len(args) != 1:
+        raise ValueError(f"takes 1 int, got {len(args)} arguments")
+    value = _number(args[0], "index")
+    if value != int(value) or value < 0:
+        raise ValueError(f"index must be an integer >= 0, got {value:g}")
+    return (int(value),)
+
+
 def _set_temperature(engine, value):
     engine.temperature = value
 
@@ -203,6 +214,13 @@ def _features(engine, a, b, c):
     engine.set_osc_features((a, b, c))
 
 
+def _prime(engine, index):
+    bank = getattr(engine, "primes", None)
+    if bank is None:
+        raise ValueError("no primes: start the engine with --primes DIR")
+    bank.select(engine, index)
+
+
 # address suffix -> (argument check, handler(engine, *checked_args)). /status is handled by the
 # port because it needs the sender's address.
 CONTROL_TABLE: dict[str, tuple[Callable[[list], tuple], Callable | None]] = {
@@ -213,8 +231,30 @@ CONTROL_TABLE: dict[str, tuple[Callable[[list], tuple], Callable | None]] = {
     "/reset": (_check_none, _reset),
     "/mode": (_check_mode, _mode),
     "/features": (_check_features, _features),
+    "/prime": (_check_index, _prime),
     "/status": (_check_none, None),
 }
+
+
+def dispatch(engine, address: str, args: list, prefix: str = "/dancer", tags: str | None = None):
+    """One control message through CONTROL_TABLE: check, then apply. Shared by the OSC port and the viewer.
+
+    -> None when the message was applied, else the reply (address, args): `/status` values, or
+    `/error` naming the problem (nothing changed).
+    """
+    where = address if tags is None else f"{address} ,{tags}"
+    entry = CONTROL_TABLE.get(address[len(prefix):]) if address.startswith(prefix + "/") else None
+    if entry is None:
+        return prefix + "/error", [f"unknown address {address}"]
+    check, handler = entry
+    try:
+        checked = check(list(args))
+        if handler is None:
+            return prefix + "/status", list(engine.status())
+        handler(engine, *checked)  # may still refuse a well-formed value (e.g. no such prime)
+    except ValueError as exc:
+        return prefix + "/error", [f"{where}: {exc}"]
+    return None
 
 
 def parse_allow(text: str | None) -> list:
@@ -305,23 +345,13 @@ class ControlPort:
             return
         for address, tags, args in messages:
             self.stats["messages"] += 1
-            if not address.startswith(self.prefix + "/"):
-                self._error(sender, f"unknown address {address}")
+            reply = dispatch(engine, address, args, self.prefix, tags)
+            if reply is None:
                 continue
-            entry = CONTROL_TABLE.get(address[len(self.prefix):])
-            if entry is None:
-                self._error(sender, f"unknown address {address}")
-                continue
-            check, handler = entry
-            try:
-                checked = check(args)
-            except ValueError as exc:
-                self._error(sender, f"{address} ,{tags}: {exc}")
-                continue
-            if handler is None:
-                self.reply(sender, self.prefix + "/status", list(engine.status()))
+            if reply[0] == self.prefix + "/error":
+                self._error(sender, reply[1][0])
             else:
-                handler(engine, *checked)
+                self.reply(sender, *reply)
 
     def close(self) -> None:
         self.sock.close()

@@ -4,18 +4,33 @@ Each frame (time k / 30 s): take the audio up to that time, push it through the 
 use the newest feature row (the silence vector before the first one: `align_to_frames`), one
 model step, one mixture draw, one OSC bundle; then read the control port (bounded, non-blocking).
 
+Many dancers (`dancers=N`): one batched onnxruntime call per frame steps N independent dancers
+(one GEMM instead of N GEMVs). Each has its own LSTM state, its own sampler stream (the
+sampler's per-dancer xoshiro streams) and its own prime offset: dancer i is primed with the
+prime rotated to start at `prime_offsets(T, N)[i]` and follows it from there. They share the
+song's features and the controls (temperatures, mode, pause, reset). OSC: one bundle per
+dancer per frame (its own encoder, prefix `/dancer/<i>`), so a datagram stays ~1 KB whatever
+N is (22 joints x 256 dancers in one bundle would pass UDP's 64 KB limit). With N == 1 every
+shape and behaviour is the single-dancer one: `step` returns (66,), `last_pose` is (66,).
+Listeners and the recorder see dancer 0.
+
 Modes (contract): `follow` feeds the priming recording's pose at the current index (the prime
 loops) with the live features, and emits the prediction; `generate` feeds back its own sampled
 pose. At start-up the model is run through the whole prime quietly (follow), and the state right
 after it is kept as a snapshot: `/dancer/reset` and any bad output restore it.
 
 Bad output (NaN/Inf, or a pose more than `OUT_OF_RANGE_FRACTION` of the training range beyond
-pose_min/pose_max) restores the snapshot and repeats the last good pose; NaN never goes out.
-Bad audio (NaN/Inf, huge values, any channel count) is cleaned and mixed down by the feature
-stream; a block it cannot take is skipped; none stops the stream.
+pose_min/pose_max) restores the snapshot (of that dancer only) and repeats its last good pose;
+NaN never goes out. Bad audio (NaN/Inf, huge values, any channel count) is cleaned and mixed
+down by the feature stream; a block it cannot take is skipped; none stops the stream.
+
+Cold cache (docs/performance-notes.md): at 30 Hz the weights fall out of the caches between
+frames, so a paced step costs 2-3x a back-to-back one. `prewarm_ms > 0` runs one throwaway step
+on a dummy state (its own IOBinding and buffers, the real state untouched) that many ms before
+each deadline, so the frame's step finds the weights in cache. Measured by `dancer bench`.
 
 `Engine.run()` is the real-time loop; `Engine.run_offline(features)` is the same step with no
-clock, for `dancer generate`.
+clock, for `dancer generate`. Per-frame times (ms) of the parts are kept in `part_ms[PARTS]`.
 """
 
 from __future__ import annotations
@@ -30,6 +45,10 @@ FPS = 30
 OUT_OF_RANGE_FRACTION = 0.5  # normalised pose outside [-0.5, 1.5] counts as diverged
 REPORT_S = 0.5  # seconds between status callbacks
 TIMING_FRAMES = 4096  # emission / compute times kept for the status and the bench
+PARTS = ("features", "step", "sample", "osc")  # rows of Engine.part_ms
+POSE_DIM = 66
+REALTIME_PRIORITY = 10  # SCHED_FIFO priority for --realtime (1-99; low: above every normal task)
+PREWARM_SPIN_S = 0.0005  # busy wait before the warm-up step (time.sleep overshoots ~0.1 ms)
 
 
 def silence_features() -> np.ndarray:
@@ -38,24 +57,86 @@ def silence_features() -> np.ndarray:
     return np.asarray(features.align_to_frames(np.zeros((1, 3)), 1)[0], np.float64)
 
 
+def prime_offsets(n_frames: int, dancers: int) -> np.ndarray:
+    """(dancers,) int: where in a prime of n_frames each dancer starts, spread evenly (0 for dancer 0)."""
+    return (np.arange(dancers) * n_frames) // max(dancers, 1)
+
+
+def set_realtime(priority: int = REALTIME_PRIORITY) -> str | None:
+    """Put this process on SCHED_FIFO at `priority`, so busy neighbours cannot preempt a frame
+    (on a loaded shared machine their ~4 ms time slices set the p99). None on success, else why not.
+    The loop sleeps between frames, so it takes no more CPU than before."""
+    import os
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (AttributeError, OSError) as exc:  # no permission (CAP_SYS_NICE), or not Linux
+        return str(exc) or type(exc).__name__
+    return None
+
+
+class Prewarmer:
+    """One throwaway batch-1 step on the model's session with its own zero state and buffers.
+
+    Reading every weight once brings them back into cache before the real step. The buffers are
+    attributes for as long as the binding lives (onnxruntime keeps raw pointers).
+    """
+
+    def __init__(self, model):
+        f32 = np.float32
+        self.session = model.session
+        self.binding = self.session.io_binding()
+        self._buffers = []
+
+        def bind(method, name, shape):
+            array = np.zeros(shape, f32)
+            self._buffers.append(array)
+            method(name, "cpu", 0, f32, list(shape), array.ctypes.data)
+
+        bind(self.binding.bind_input, "frame", (1, POSE_DIM + model.n_features))
+        for layer, size in enumerate(model.hidden):
+            for kind in ("h", "c"):
+                bind(self.binding.bind_input, f"{kind}{layer}", (1, size))
+                bind(self.binding.bind_output, f"{kind}{layer}_out", (1, size))
+        bind(self.binding.bind_output, "pi_logits", (1, model.mixtures))
+        bind(self.binding.bind_output, "mu", (1, model.mixtures, POSE_DIM))
+        bind(self.binding.bind_output, "sigma", (1, model.mixtures, POSE_DIM))
+
+    def __call__(self) -> None:
+        self.session.run_with_iobinding(self.binding)
+
+
 class Engine:
-    """model: DancerModel (batch 1). sampler: MixtureSampler. source: engine.sources.Source or None.
-    sender: OscSender or None. encoder: FrameEncoder or None. control: ControlPort or None.
+    """model: DancerModel (resized to `dancers`). sampler: MixtureSampler (resized to `dancers`).
+    source: engine.sources.Source or None. sender: OscSender or None. encoder: FrameEncoder, or a
+    list of `dancers` FrameEncoders (one prefix each), or None. control: ControlPort or None.
     prime: (poses (T, 66) metres, features (T, 3) raw or None) or None for the model's own.
-    recorder: object with append(pose (66,), features (3,)) or None.
+    recorder: object with append(pose (66,), features (3,)) or None (dancer 0).
+    prewarm_ms: > 0 runs a throwaway step that long before each deadline (Engine.run only).
     """
 
     def __init__(self, model, sampler, source=None, sender=None, encoder=None, control=None,
                  mode: str = "generate", temperature: float = 1.0, sigma_temperature: float = 1.0,
-                 prime=None, recorder=None):
+                 prime=None, recorder=None, dancers: int = 1, prewarm_ms: float = 0.0):
         from engine import features
         if mode not in ("follow", "generate"):
             raise ValueError(f"mode {mode!r}")
+        if int(dancers) < 1:
+            raise ValueError(f"dancers must be >= 1, got {dancers}")
+        self.dancers = int(dancers)
         self.model, self.sampler = model, sampler
-        self.source, self.sender, self.encoder, self.control = source, sender, encoder, control
+        if model.batch != self.dancers:
+            model.reset(batch=self.dancers)
+        if sampler.batch != self.dancers:
+            sampler.reset(batch=self.dancers)
+        self.source, self.sender, self.control = source, sender, control
+        if encoder is not None and not isinstance(encoder, (list, tuple)):
+            encoder = [encoder]
+        if encoder is not None and len(encoder) != self.dancers:
+            raise ValueError(f"need one encoder per dancer ({self.dancers}), got {len(encoder)}")
+        self.encoders = encoder
         self.recorder = recorder
         # frame listeners: f(engine, frame_index, pose (66,) metres, features (3,)) once per emitted
-        # frame (engine.viewer); pollers: f(engine) between frames, where the control port is read
+        # frame (engine.viewer; dancer 0); pollers: f(engine) between frames, where the control port is read
         self.listeners: list = []
         self.pollers: list = []
         self.mode = mode
@@ -72,40 +153,56 @@ class Engine:
         self.prime_poses = np.asarray(poses, np.float64).reshape(-1, 66)
         self.prime_features = (np.tile(self.silence, (len(self.prime_poses), 1)) if feats is None
                                else np.asarray(feats, np.float64).reshape(len(self.prime_poses), 3))
+        self.offsets = prime_offsets(len(self.prime_poses), self.dancers)  # (B,)
         self.features = self.silence.copy()
         self.feature_stream = None
         if source is not None and source.kind == "audio":
             self.feature_stream = features.FeatureStream(source.sample_rate)
         self.frame = 0  # frames emitted
         self.follow_index = 0
-        self.stats = {"resets": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0}
+        self.stats = {"resets": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0, "late_wakes": 0}
         self.clock = FrameClock(FPS)
         self.step_ms = np.zeros(TIMING_FRAMES)
         self.emit_times = np.zeros(TIMING_FRAMES)
+        self.part_ms = np.zeros((len(PARTS), TIMING_FRAMES))
+        self._marks = np.zeros(3)  # perf_counter after encode+step, after sampling (this frame)
+        self.prewarm_s = max(float(prewarm_ms), 0.0) / 1e3
+        self.prewarmer = Prewarmer(model) if self.prewarm_s > 0 and hasattr(model, "session") else None
         self._snapshot = None
-        self.last_pose = self.prime_poses[-1].copy()
+        self.last_poses = np.tile(self.prime_poses[-1], (self.dancers, 1))  # (B, 66) metres
         self.prime()
 
     # ----- state ------------------------------------------------------------------------------
 
+    @property
+    def last_pose(self) -> np.ndarray:
+        """The last emitted pose: (66,) metres for one dancer, (B, 66) for several."""
+        return self.last_poses[0] if self.dancers == 1 else self.last_poses
+
+    @last_pose.setter
+    def last_pose(self, pose) -> None:
+        self.last_poses = np.array(np.broadcast_to(np.asarray(pose, np.float64), (self.dancers, 66)))
+
     def prime(self) -> None:
         """Run the model through the prime quietly and keep the state after it as the snapshot."""
         self.model.reset()
-        pose = self.prime_poses[-1]
-        for t in range(len(self.prime_poses)):
-            frame = self.model.encode(self.prime_poses[t][None], self.prime_features[t][None])
+        n = len(self.prime_poses)
+        poses = self.last_poses.copy()
+        for t in range(n):
+            idx = (self.offsets + t) % n
+            frame = self.model.encode(self.prime_poses[idx], self.prime_features[idx])
             pi, mu, sigma = self.model.step(frame)
         units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
-        if self._good(units):
-            pose = self.model.decode(units)[0]
-        self._snapshot = (self.model.state, np.array(pose, np.float64))
-        self.last_pose = self._snapshot[1].copy()
+        good = self._good_rows(units)
+        poses[good] = self.model.decode(units)[good]
+        self._snapshot = (self.model.state, poses.copy())
+        self.last_poses = poses
         self.follow_index = 0
 
     def reset_to_prime(self) -> None:
-        state, pose = self._snapshot
+        state, poses = self._snapshot
         self.model.state = state
-        self.last_pose = pose.copy()
+        self.last_poses = poses.copy()
         self.follow_index = 0
         self.stats["control_resets"] += 1
 
@@ -131,29 +228,48 @@ class Engine:
 
     # ----- one frame --------------------------------------------------------------------------
 
-    def _good(self, units: np.ndarray) -> bool:
-        # NaN/Inf anywhere, or any coordinate beyond 50 % of its training range outside it
-        return (not self.sampler.any_bad and bool(np.isfinite(units).all())
-                and units.min() >= -OUT_OF_RANGE_FRACTION and units.max() <= 1.0 + OUT_OF_RANGE_FRACTION)
+    def _good_rows(self, units: np.ndarray) -> np.ndarray:
+        """units (B, 66) -> (B,) bool: finite, no bad sampler input, within 50 % of the range outside it."""
+        return (~self.sampler.last_bad & np.isfinite(units).all(axis=1)
+                & (units.min(axis=1) >= -OUT_OF_RANGE_FRACTION) & (units.max(axis=1) <= 1.0 + OUT_OF_RANGE_FRACTION))
+
+    def _restore(self, bad: np.ndarray) -> None:
+        """Put the snapshot state back for the dancers flagged in bad (B,) bool."""
+        state, _ = self._snapshot
+        if bad.all():
+            self.model.state = state
+            return
+        now = self.model.state
+        for array, saved in zip(now, state):
+            array[bad] = saved[bad]
+        self.model.state = now
 
     def step(self, feats: np.ndarray) -> np.ndarray:
-        """features (3,) raw -> the pose to emit, (66,) float64 metres, always finite."""
+        """features (3,) raw -> the poses to emit, (66,) float64 metres for one dancer, (B, 66)
+        for several; always finite."""
         if self.mode == "follow":
-            pose_in = self.prime_poses[self.follow_index % len(self.prime_poses)]
+            idx = (self.offsets + self.follow_index) % len(self.prime_poses)
+            pose_in = self.prime_poses[idx]
             self.follow_index += 1
         else:
-            pose_in = self.last_pose
-        frame = self.model.encode(pose_in[None], feats[None])
+            pose_in = self.last_poses
+        frame = self.model.encode(pose_in, np.broadcast_to(feats, (self.dancers, len(feats))))
         pi, mu, sigma = self.model.step(frame)
+        self._marks[0] = time.perf_counter()
         units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
-        if not self._good(units):
-            self.stats["resets"] += 1
-            state, _ = self._snapshot
-            self.model.state = state
-            return self.last_pose  # the last good pose, repeated
-        pose = self.model.decode(units)[0]
-        self.last_pose = pose
-        return pose
+        good = self._good_rows(units)
+        if good.all():
+            self.last_poses = self.model.decode(units)
+        else:
+            bad = ~good
+            self.stats["resets"] += int(bad.sum())
+            self._restore(bad)
+            poses = self.last_poses.copy()  # the bad dancers repeat their last good pose
+            if good.any():
+                poses[good] = self.model.decode(units)[good]
+            self.last_poses = poses
+        self._marks[1] = time.perf_counter()
+        return self.last_pose
 
     def update_features(self, t_s: float) -> None:
         """Bring self.features up to time t_s from the source."""
@@ -187,21 +303,53 @@ class Engine:
         self.update_features(t_s)
         if self.paused:
             return
+        after_features = time.perf_counter()
         feats = self.features
-        pose = self.step(feats)
-        if self.encoder is not None and self.sender is not None:
-            self.sender.send(self.encoder.bundle(self.frame, pose, feats))
+        self.step(feats)
+        poses = self.last_poses
+        after_sample = time.perf_counter()
+        if self.encoders is not None and self.sender is not None:
+            for b, encoder in enumerate(self.encoders):
+                self.sender.send(encoder.bundle(self.frame, poses[b], feats))
+        after_osc = time.perf_counter()
         if self.recorder is not None:
-            self.recorder.append(pose, feats)
+            self.recorder.append(poses[0], feats)
         for listener in self.listeners:
-            listener(self, self.frame, pose, feats)
+            listener(self, self.frame, poses[0], feats)
         end = time.perf_counter()
         i = self.frame % TIMING_FRAMES
         self.step_ms[i] = (end - start) * 1e3
+        part = self.part_ms[:, i]
+        part[0] = (after_features - start) * 1e3
+        part[1] = (self._marks[0] - after_features) * 1e3
+        part[2] = (after_sample - self._marks[0]) * 1e3
+        part[3] = (after_osc - after_sample) * 1e3
         self.emit_times[i] = end
         self.frame += 1
 
     # ----- loops ------------------------------------------------------------------------------
+
+    def _wait_next(self) -> int:
+        """clock.wait_next(), with the throwaway pre-deadline step when prewarming."""
+        if self.prewarmer is not None:
+            due = self.clock.deadline(self.clock.k + 1)
+            wake = due - self.prewarm_s
+            now = self.clock.clock()
+            if now < wake:  # otherwise the frame ran late: no time to warm, just wait
+                if wake - now > PREWARM_SPIN_S:
+                    time.sleep(wake - now - PREWARM_SPIN_S)
+                while self.clock.clock() < wake:
+                    pass
+                # a loaded machine can oversleep by ms: warm only with half the lead still left
+                if self.clock.clock() < wake + 0.5 * self.prewarm_s:
+                    self.prewarmer()
+                if self.clock.clock() > due:
+                    # overslept, or the warm-up was preempted: this frame goes out late, as after
+                    # an oversleep inside FrameClock.wait_next, instead of being dropped as an overrun
+                    self.stats["late_wakes"] += 1
+                    self.clock.k += 1
+                    return self.clock.k
+        return self.clock.wait_next()
 
     def run(self, seconds: float | None = None, should_stop=lambda: False, report=None) -> None:
         """Real time until `seconds` of clock time have passed, should_stop() is true or a file
@@ -226,19 +374,21 @@ class Engine:
                 break
             if getattr(self.source, "finished", False):
                 break  # an audio FILE without --loop has played to its end
-            k = self.clock.wait_next()
+            k = self._wait_next()
 
     def run_offline(self, features: np.ndarray, progress=None) -> np.ndarray:
-        """features (T, 3) raw, aligned to frames (align_to_frames) -> poses (T, 66) float32 metres."""
+        """features (T, 3) raw, aligned to frames (align_to_frames) -> poses (T, 66) float32 metres
+        for one dancer, (T, B, 66) for several."""
         features = np.asarray(features, np.float64)
-        out = np.empty((len(features), 66), np.float32)
+        out = np.empty((len(features), self.dancers, 66), np.float32)
         for t in range(len(features)):
             row = features[t]
             self.features = row if np.isfinite(row).all() else self.features
-            out[t] = self.step(self.features)
+            self.step(self.features)
+            out[t] = self.last_poses
             if self.recorder is not None:
-                self.recorder.append(out[t], self.features)
+                self.recorder.append(out[t, 0], self.features)
             if progress is not None:
                 progress.update(1)
         self.frame += len(features)
-        return out
+        return out[:, 0] if self.dancers == 1 else out

@@ -34,12 +34,12 @@ DEFAULTS = {
     "model": None, "audio": "noise", "device": None, "osc_out": ["127.0.0.1:9000"], "osc_in": "127.0.0.1:9001",
     "allow": None, "mode": "generate", "prime": None, "temperature": 1.0, "sigma_temperature": 1.0, "seed": 0,
     "seconds": None, "record": None, "no_joints": False, "up": "z", "units": "m", "loop": False, "threads": 1,
-    "view": None,
+    "view": None, "dancers": 1, "prewarm_ms": 0.0, "primes": None, "realtime": False,
 }
 TYPES = {"model": str, "audio": str, "device": (str, int), "osc_out": list, "osc_in": str, "allow": str,
          "mode": str, "prime": str, "temperature": (int, float), "sigma_temperature": (int, float), "seed": int,
          "seconds": (int, float), "record": str, "no_joints": bool, "up": str, "units": str, "loop": bool,
-         "threads": int, "view": str}
+         "threads": int, "view": str, "dancers": int, "prewarm_ms": (int, float), "primes": str, "realtime": bool}
 
 
 class NpyAppender:
@@ -124,6 +124,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--allow", metavar="CIDR[,CIDR]", help="control senders allowed (required for a non-loopback --osc-in)")
     a("--mode", choices=("follow", "generate"), help="follow the prime or generate (default generate)")
     a("--prime", metavar="FILE.npy", help="priming motion (T, 22, 3) or (T, 66) metres (default: the model's)")
+    a("--primes", metavar="DIR", help="folder of prime .npy files, chosen live by /dancer/prime i (sorted name order)")
     a("--temperature", type=float, help="mixture-weight temperature > 0 (default 1)")
     a("--sigma-temperature", type=float, help="spread temperature >= 0 (default 1)")
     a("--seed", type=int, help="sampler seed (default 0)")
@@ -137,6 +138,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--threads", type=int, help="onnxruntime intra-op threads (default 1)")
     a("--view", nargs="?", const="127.0.0.1:8030", metavar="HOST:PORT",
       help="serve the live web viewer (default address 127.0.0.1:8030; non-loopback needs --allow)")
+    a("--dancers", type=int, help="independent dancers stepped in one batched call; N > 1 sends /dancer/<i>/... "
+                                  "(one bundle per dancer per frame; default 1)")
+    a("--prewarm-ms", type=float, help="throwaway step this many ms before each deadline, so the weights are "
+                                       "in cache (default 0: off; see `dancer bench`)")
+    a("--realtime", action="store_true", default=None,
+      help="run the frame loop on SCHED_FIFO so busy neighbours cannot preempt a frame (needs CAP_SYS_NICE)")
 
 
 def load_config(path: str) -> dict:
@@ -180,6 +187,10 @@ def resolve(args: argparse.Namespace) -> dict:
         raise UsageError(f"--seconds {out['seconds']}: must be > 0")
     if out["threads"] < 1:
         raise UsageError(f"--threads {out['threads']}: must be >= 1")
+    if out["dancers"] < 1:
+        raise UsageError(f"--dancers {out['dancers']}: must be >= 1")
+    if not 0 <= out["prewarm_ms"] < 1000 / 30:
+        raise UsageError(f"--prewarm-ms {out['prewarm_ms']}: must be in [0, 33.3)")
     if out["up"] not in ("z", "y") or out["units"] not in ("m", "mm"):
         raise UsageError(f"up {out['up']!r} / units {out['units']!r}: choose z|y and m|mm")
     return out
@@ -220,17 +231,25 @@ def build_engine(opts: dict, *, source=None, sender=True, control=True, recorder
     outs = [parse_hostport(x) for x in opts["osc_out"]] if sender else []
     allow = parse_allow(opts["allow"])
     prime = load_prime(opts["prime"]) if opts["prime"] else None
+    from engine.primes import PrimeBank, load_primes
+    primes = load_primes(opts["primes"]) if opts.get("primes") else None
     model = DancerModel(opts["model"] or default_model_path(), threads=opts["threads"])
     if source is None:
         source = make_source(opts["audio"], device=opts["device"], loop=opts["loop"], seed=opts["seed"])
     port = ControlPort(opts["osc_in"], allow=allow, prefix=prefix) if control else None
     features.warm_up()
     sampler_mod.warm_up()
-    engine = Engine(model, sampler_mod.MixtureSampler(seed=opts["seed"]), source=source,
-                    sender=OscSender(outs) if sender else None,
-                    encoder=FrameEncoder(prefix=prefix, joints=not opts["no_joints"], up=opts["up"], units=opts["units"]),
+    n = opts["dancers"]
+    prefixes = [prefix] if n == 1 else [f"{prefix}/{i}" for i in range(n)]  # /dancer/<i>/... for several
+    encoders = [FrameEncoder(prefix=p, joints=not opts["no_joints"], up=opts["up"], units=opts["units"])
+                for p in prefixes]
+    engine = Engine(model, sampler_mod.MixtureSampler(seed=opts["seed"], batch=n), source=source,
+                    sender=OscSender(outs) if sender else None, encoder=encoders,
                     control=port, mode=opts["mode"], temperature=opts["temperature"],
-                    sigma_temperature=opts["sigma_temperature"], prime=prime, recorder=recorder)
+                    sigma_temperature=opts["sigma_temperature"], prime=prime, recorder=recorder,
+                    dancers=n, prewarm_ms=opts["prewarm_ms"])
+    if primes:
+        engine.primes = PrimeBank(engine, primes)
     return engine
 
 
@@ -289,6 +308,11 @@ def main(args: argparse.Namespace) -> int:
             print(f"event=view url={viewer.url}", file=sys.stderr, flush=True)
         if opts["record"]:
             recorder = engine.recorder = Recorder(opts["record"])
+        if opts["realtime"]:
+            from engine.loop import set_realtime
+            why = set_realtime()
+            if why is not None:
+                print(f"event=warning realtime=unavailable reason={why!r}", file=sys.stderr, flush=True)
         engine.source.start()
         reporter = Reporter()
         print(f"event=start model={engine.model.path} audio={opts['audio']} osc_out={','.join(opts['osc_out'])} "

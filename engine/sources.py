@@ -28,6 +28,9 @@ from engine.errors import UsageError
 RING_S = 4.0  # seconds of audio the mic ring holds
 NOISE_LEVEL = 0.1  # RMS of the `noise` source, full scale 1
 REOPEN_BACKOFF_S = (0.25, 0.5, 1.0, 2.0, 4.0)
+# No callback for this long means the device is gone: when a JACK server dies, PortAudio neither
+# calls finished_callback nor clears `active`; the callbacks just stop.
+DEVICE_STALL_S = 0.5
 MAX_READ_S = 1.0  # never hand more than this much audio to one tick (after a stall)
 
 
@@ -196,6 +199,7 @@ class MicSource(Source):
         import sounddevice as sd
         self.sd = sd
         self.device = find_device(device, hostapi)
+        self._jack = self._on_jack()
         info = sd.query_devices(self.device)
         self.sample_rate = int(info["default_samplerate"])
         self.channels = int(channels or 1)  # the features are mono; more channels are mixed down
@@ -206,6 +210,8 @@ class MicSource(Source):
         self._stopping = False
         self._reopen_thread = None
         self._last_t = None
+        self._last_callback = 0.0
+        self._stop_event = threading.Event()  # wakes the reopen thread's backoff sleep at stop()
         self.stats.update({"callbacks": 0, "lost": 0, "ring_overflows": 0})
 
     def _callback(self, indata, frames, time_info, status) -> None:
@@ -214,6 +220,7 @@ class MicSource(Source):
             self.stats["overflows"] += 1
         self.ring.push(indata)
         self.stats["callbacks"] += 1
+        self._last_callback = time.monotonic()
 
     def _finished(self) -> None:
         if not self._stopping:
@@ -224,6 +231,7 @@ class MicSource(Source):
         self.stream = self.sd.InputStream(device=self.device, channels=self.channels, samplerate=self.sample_rate,
                                           dtype="float32", blocksize=self.blocksize, callback=self._callback,
                                           finished_callback=self._finished)
+        self._last_callback = time.monotonic()  # the first callback may take ~50 ms
         self.stream.start()
 
     def start(self) -> None:
@@ -232,11 +240,26 @@ class MicSource(Source):
         except Exception as exc:  # PortAudioError and friends
             raise UsageError(f"--device: cannot open input {self.device}: {exc}") from None
 
+    def _on_jack(self) -> bool:
+        try:
+            return "jack" in self.sd.query_hostapis(self.sd.query_devices(self.device)["hostapi"])["name"].lower()
+        except Exception:
+            return False
+
     def _reopen_loop(self) -> None:
+        if self._jack:
+            # After its server dies, PortAudio's JACK client can neither be closed (Pa_CloseStream
+            # hangs) nor terminated (pa_jack.c asserts, aborting the process): both seen in
+            # tests/test_reliability_faults.py. So the dead stream is left alone, the frames go on
+            # on silence, and sounddevice's exit handler (Pa_Terminate) is unregistered so the
+            # process still exits; recovery is a restart by the supervisor (docs/security.md).
+            import atexit
+            atexit.unregister(self.sd._exit_handler)
+            self.stats["unrecoverable"] = 1
+            return
         for attempt in range(10_000):
-            if self._stopping:
+            if self._stop_event.wait(REOPEN_BACKOFF_S[min(attempt, len(REOPEN_BACKOFF_S) - 1)]):
                 return
-            time.sleep(REOPEN_BACKOFF_S[min(attempt, len(REOPEN_BACKOFF_S) - 1)])
             try:
                 if self.stream is not None:
                     self.stream.close(ignore_errors=True)
@@ -249,8 +272,12 @@ class MicSource(Source):
 
     def read_new(self, t_s: float) -> np.ndarray:
         last, self._last_t = self._last_t, t_s
+        if (not self._lost and self.stream is not None and not self._stopping
+                and time.monotonic() - self._last_callback > DEVICE_STALL_S):
+            self._lost = True  # callbacks stopped (device unplugged, server gone)
+            self.stats["lost"] += 1
         if self._lost:
-            if self._reopen_thread is None or not self._reopen_thread.is_alive():
+            if self._reopen_thread is None or not (self._reopen_thread.is_alive() or self._jack):
                 self._reopen_thread = threading.Thread(target=self._reopen_loop, daemon=True)
                 self._reopen_thread.start()
             n = 0 if last is None else int(max(0.0, t_s - last) * self.sample_rate)
@@ -261,7 +288,12 @@ class MicSource(Source):
 
     def stop(self) -> None:
         self._stopping = True
+        self._stop_event.set()
+        if self._reopen_thread is not None:
+            self._reopen_thread.join(timeout=1.0)  # at most one open in progress
         if self.stream is not None:
+            if self._lost and self._jack:
+                return  # a dead JACK client: closing it hangs (see _reopen_loop)
             try:
                 self.stream.stop()
                 self.stream.close()

@@ -366,19 +366,13 @@ def dispatch(engine, address: str, args: list) -> tuple[tuple[str, list] | None,
 
     -> (reply (address, args) or None, whether the engine changed).
     """
-    from engine.control import CONTROL_TABLE
-    entry = CONTROL_TABLE.get(address[len(PREFIX):]) if address.startswith(PREFIX + "/") else None
-    if entry is None:
-        return (PREFIX + "/error", [f"unknown address {address}"[:200]]), False
-    check, handler = entry
-    try:
-        checked = check(list(args))
-    except ValueError as exc:
-        return (PREFIX + "/error", [f"{address}: {exc}"[:200]]), False
-    if handler is None:
-        return (PREFIX + "/status", list(engine.status())), False
-    handler(engine, *checked)
-    return None, True
+    from engine.control import dispatch as control_dispatch
+    reply = control_dispatch(engine, address, args, PREFIX)
+    if reply is None:
+        return None, True
+    if reply[0] == PREFIX + "/error":
+        reply = (reply[0], [reply[1][0][:200]])
+    return reply, False
 
 
 def state_message(engine) -> dict:

@@ -13,11 +13,14 @@ and learning_curve.png. NLL is nats per frame (summed over the 66 pose coordinat
 audio features: the gap to `val_nll` is what the audio is worth to the model (> 0: it listens).
 `val_gen_hand_flux_r` lets the model dance on its own: for the first GEN_CHECK_RECORDINGS validation
 recordings it is primed with GEN_CHECK_PRIME_FRAMES true frames, then runs GEN_CHECK_FRAMES frames on
-its own samples while hearing the recording's features, and the column is the mean Pearson r of the
-generated hand speed with the high-band flux `lag` earlier (export.measures.coupling_r; the lag is
-the dataset manifest's hand_speed~flux_high coupling lag, else HAND_FLUX_LAG_S). Empty when the
-validation recordings are too short. The synthetic data's own r is ~0.94; a model that ignores the
-audio scores ~0.
+its own samples while hearing the recording's features, GEN_CHECK_SAMPLES times each, and the
+column is the mean Pearson r of the generated hand speed with the high-band flux `lag` earlier
+(export.measures.coupling_r; the lag is the dataset manifest's hand_speed~flux_high coupling lag,
+else HAND_FLUX_LAG_S). `val_gen_hand_flux_r_shuffled_audio` is the same with another validation
+recording's features heard and correlated: the control, since a free run that merely continues
+its prime's energy trend can correlate with the true music without hearing it. Both are empty
+when the validation recordings are too short. The synthetic data's own r is ~0.94 over whole
+recordings; a model that ignores the audio scores about the same with either audio.
 
 --auto-condition GT,GEN (Zhou et al. 2018): in every training sequence, GT frames whose input pose
 is the truth alternate with GEN frames whose input pose is the model's own prediction from the
@@ -62,10 +65,12 @@ from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_
 SAMPLE_RATE = 44_100  # Hz, the features' core rate (engine.features.SAMPLE_RATE)
 PRIME_FRAMES = 300  # frames of a held-out recording stored as the model's prime (10 s at 30 Hz)
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
-METRIC_FIELDS = ("epoch", "train_nll", "val_nll", "val_nll_shuffled_audio", "val_gen_hand_flux_r", "seconds")
+METRIC_FIELDS = ("epoch", "train_nll", "val_nll", "val_nll_shuffled_audio", "val_gen_hand_flux_r",
+                 "val_gen_hand_flux_r_shuffled_audio", "seconds")
 GEN_CHECK_RECORDINGS = 2  # validation recordings danced freely after each epoch (one batch, ~1 s)
 GEN_CHECK_PRIME_FRAMES = 60  # 2 s of true frames before free running
 GEN_CHECK_FRAMES = 300  # 10 s of free running: long enough for several flux swings at 1 s smoothing
+GEN_CHECK_SAMPLES = 8  # free runs per recording, one batch: one 10 s run's r varies by ~±0.4 between draws
 GEN_CHECK_SEED = 0  # its own generator: the check never moves the training RNG stream
 HAND_FLUX_LAG_S = 0.3  # a dancer's reaction lag, the synthetic data's (manifest couplings) when absent
 
@@ -250,12 +255,19 @@ def free_run(model: MDRNN, recordings, norms, device: torch.device, prime_frames
 
 def gen_hand_flux_r(model: MDRNN, recordings, norms, device: torch.device, lag_s: float = HAND_FLUX_LAG_S,
                     prime_frames: int = GEN_CHECK_PRIME_FRAMES, gen_frames: int = GEN_CHECK_FRAMES,
-                    n_recordings: int = GEN_CHECK_RECORDINGS) -> float | None:
-    """Mean r(generated hand speed, high-band flux lag_s earlier) over free runs; None if too short."""
-    recs = [r for r in recordings if r.n_frames >= prime_frames + gen_frames][:n_recordings]
+                    n_recordings: int = GEN_CHECK_RECORDINGS, samples: int = GEN_CHECK_SAMPLES,
+                    shuffled: bool = False) -> float | None:
+    """Mean r(generated hand speed, heard high-band flux lag_s earlier) over `samples` free runs of
+    each of the first `n_recordings` long enough; None if none is. `shuffled`: each hears (and is
+    correlated with) the next validation recording's features instead of its own."""
+    long_enough = [r for r in recordings if r.n_frames >= prime_frames + gen_frames]
+    recs = long_enough[:n_recordings]
     if not recs:
         return None
-    motion, feats, valid_from = free_run(model, recs, norms, device, prime_frames, gen_frames)
+    if shuffled:
+        recs = with_features_of(recs, long_enough)
+    motion, feats, valid_from = free_run(model, [r for r in recs for _ in range(samples)], norms, device,
+                                         prime_frames, gen_frames)
     rs = [measures.coupling_r(m, f, "hand_speed", "flux_high", fps=FPS, lag_s=lag_s, valid_from=valid_from)
           for m, f in zip(motion, feats)]
     return float(np.mean(rs))
@@ -304,10 +316,14 @@ def _plot(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("NLL per frame (nats)")
     ax.legend(loc="upper left")
     ax.grid(alpha=0.3)
-    gen = [(r["epoch"], r.get("val_gen_hand_flux_r")) for r in rows if r.get("val_gen_hand_flux_r") is not None]
-    if gen:  # the free-running check on its own scale, -1..1
-        ax2 = ax.twinx()
-        ax2.plot(*zip(*gen), "s:", color="tab:green", label="free-run r(hand speed, flux_high)")
+    ax2 = None
+    for key, style, label in (("val_gen_hand_flux_r", "s:", "free-run r(hand speed, flux_high)"),
+                              ("val_gen_hand_flux_r_shuffled_audio", "x:", "same, shuffled audio")):
+        gen = [(r["epoch"], r[key]) for r in rows if r.get(key) is not None]
+        if gen:  # the free-running check on its own scale, -1..1
+            ax2 = ax2 or ax.twinx()
+            ax2.plot(*zip(*gen), style, label=label)
+    if ax2 is not None:
         ax2.set_ylim(-1, 1)
         ax2.set_ylabel("Pearson r")
         ax2.legend(loc="upper right")
@@ -506,8 +522,9 @@ def _train(args: argparse.Namespace) -> int:
         val_nll = evaluate(model, val_set, args.batch_size, rank, world, device)
         val_shuf = evaluate(model, val_shuffled, args.batch_size, rank, world, device)
         # Rank 0 alone: it writes the metrics, and the check is one small batch.
-        gen_r = (gen_hand_flux_r(model, val, norms, device, hand_flux_lag_s, GEN_CHECK_PRIME_FRAMES, GEN_CHECK_FRAMES)
-                 if is_main else None)
+        gen_r, gen_r_shuf = ((gen_hand_flux_r(model, val, norms, device, hand_flux_lag_s, GEN_CHECK_PRIME_FRAMES,
+                                              GEN_CHECK_FRAMES, shuffled=shuf) for shuf in (False, True))
+                             if is_main else (None, None))
         train_nll = loss_sum / max(frame_sum, 1.0)
         if not math.isfinite(val_nll):
             print(f"dancer train: error: non-finite validation NLL at epoch {epoch}; "
@@ -517,7 +534,8 @@ def _train(args: argparse.Namespace) -> int:
         improved = val_nll < best_val
         best_val, bad_epochs = (val_nll, 0) if improved else (best_val, bad_epochs + 1)
         row = {"epoch": epoch, "train_nll": train_nll, "val_nll": val_nll, "val_nll_shuffled_audio": val_shuf,
-               "val_gen_hand_flux_r": gen_r, "seconds": time.monotonic() - t_epoch}
+               "val_gen_hand_flux_r": gen_r, "val_gen_hand_flux_r_shuffled_audio": gen_r_shuf,
+               "seconds": time.monotonic() - t_epoch}
         rows.append(row)
         if is_main:
             ckpt = {"config": asdict(cfg), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
@@ -530,7 +548,8 @@ def _train(args: argparse.Namespace) -> int:
             _plot(rows, out / "learning_curve.png")
             tqdm.write(f"epoch {epoch}: train {train_nll:.3f}  val {val_nll:.3f}  shuffled audio {val_shuf:.3f} "
                        f"(gap {val_shuf - val_nll:+.3f})"
-                       + (f"  free-run hand~flux r {gen_r:+.2f}" if gen_r is not None else "")
+                       + (f"  free-run hand~flux r {gen_r:+.2f} (shuffled {gen_r_shuf:+.2f})"
+                          if gen_r is not None else "")
                        + f"  {row['seconds']:.0f} s{'  *best' if improved else ''}")
     if is_main and status == 0:
         why = ("time budget spent" if out_of_time else

@@ -169,7 +169,7 @@ def test_auto_conditioned_training_learns_is_deterministic_and_resumes(tiny, tmp
     assert _train(tiny, plain, "--epochs", "3") == 0
     assert any(not torch.equal(t, _weights(plain)[n]) for n, t in a.items())
     # 60-frame recordings are too short for the 2 s + 10 s free run: the column is there, empty.
-    assert all(r["val_gen_hand_flux_r"] == "" for r in rows)
+    assert all(r["val_gen_hand_flux_r"] == r["val_gen_hand_flux_r_shuffled_audio"] == "" for r in rows)
 
 
 def test_bad_auto_condition_exits_2(tiny, tmp_path, capsys):
@@ -198,7 +198,8 @@ def test_free_run_dances_on_its_own_samples_and_hears_the_audio(tiny):
     loud[0].features[start + 10:, 1:] *= 100.0
     assert not np.array_equal(free_run(model, loud, norms, torch.device("cpu"), 10, 40)[0][0], motion[0])
     r = gen_hand_flux_r(model, val, norms, torch.device("cpu"), prime_frames=10, gen_frames=40)
-    assert r is not None and -1.0 <= r <= 1.0
+    r_shuf = gen_hand_flux_r(model, val, norms, torch.device("cpu"), prime_frames=10, gen_frames=40, shuffled=True)
+    assert r is not None and -1.0 <= r <= 1.0 and -1.0 <= r_shuf <= 1.0 and r != r_shuf
     assert gen_hand_flux_r(model, val, norms, torch.device("cpu")) is None  # 60 frames < 2 s + 10 s
 
 
@@ -206,5 +207,7 @@ def test_training_writes_the_free_run_column_when_recordings_are_long_enough(tin
     monkeypatch.setattr(train_mod, "GEN_CHECK_PRIME_FRAMES", 10)
     monkeypatch.setattr(train_mod, "GEN_CHECK_FRAMES", 40)
     assert _train(tiny, tmp_path / "run", "--epochs", "1") == 0
-    r = float(_metrics(tmp_path / "run")[0]["val_gen_hand_flux_r"])
-    assert math.isfinite(r) and -1.0 <= r <= 1.0
+    row = _metrics(tmp_path / "run")[0]
+    for key in ("val_gen_hand_flux_r", "val_gen_hand_flux_r_shuffled_audio"):
+        assert math.isfinite(float(row[key])) and -1.0 <= float(row[key]) <= 1.0, key
+    assert (tmp_path / "run" / "learning_curve.png").stat().st_size > 1000

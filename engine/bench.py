@@ -1,0 +1,299 @@
+"""`dancer bench`: the engine's real loop at the 30 Hz cadence on a generated song, measured.
+
+Passes, all in one run on the same model, song and dancers (each `--seconds` long):
+
+    b2b       the same tick back to back, no waiting (warm caches: the baseline for cold cache)
+    paced     `Engine.run` at 30 Hz, as `dancer run` does (with `--prewarm-ms` if given)
+    noprewarm the paced loop without the pre-deadline warm-up step (only with `--prewarm-ms`)
+    torch     the same paced loop with the step done by PyTorch eager `nn.LSTM`s (export.model.MDRNN)
+              of the same shape, when torch is installed (with `--preset`: the same weights; with
+              `--model`: random weights of the model's sizes, which costs the same)
+
+Per pass: per-frame compute p50/p99/max/mean (ms) split into features (audio hop), step (encode +
+ONNX step), sample (mixture draw + checks + decode) and osc (bundles built and sent); emission
+lateness after the 30 Hz grid (wake = frame start, emit = after the send); overruns. OSC goes to a
+loopback socket the bench binds and never reads (sends cost what they cost; the kernel drops).
+
+`--json` prints one JSON object as the last line of stdout: every time in ms under a key ending
+in `_ms` (`frame_p99_ms`, `torch_frame_p99_ms`, `b2b_frame_p99_ms`, ...), ratios without (e.g.
+`torch_over_onnx_frame_p99`), and the load average before and after (the machine is shared).
+
+Never imports torch unless it is there: without it there is no baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import sys
+import tempfile
+
+import numpy as np
+
+from engine.errors import UsageError
+
+DEFAULT_SECONDS = 10.0
+SONG = "house_120"  # engine.music stimulus played (looped) by every pass
+PARITY_STEPS = 20  # export check steps for --preset models (the export's own check, kept short)
+PERCENTILES = (("p50", 50.0), ("p99", 99.0))
+SINK_RCVBUF_BYTES = 1 << 22
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--model", help="ONNX model (default: models/default.onnx, else --preset small)")
+    which.add_argument("--preset", choices=("small", "paper"), help="a random-weight model of this preset (needs torch)")
+    a("--int8", action="store_true", help="with --preset: export it int8 (dynamic quantisation)")
+    a("--seconds", type=float, default=DEFAULT_SECONDS, help=f"seconds per pass (default {DEFAULT_SECONDS:g})")
+    a("--dancers", type=int, default=1, help="dancers stepped in one batched call (default 1)")
+    a("--threads", type=int, default=1, help="onnxruntime intra-op threads (default 1)")
+    a("--prewarm-ms", type=float, default=0.0, help="throwaway step this many ms before each deadline (default 0)")
+    a("--pin-cpu", type=int, default=None, metavar="CPU", help="pin the process to this CPU (sched_setaffinity)")
+    a("--realtime", action="store_true", help="run on SCHED_FIFO (engine.loop.set_realtime; needs CAP_SYS_NICE)")
+    a("--no-torch", action="store_true", help="skip the PyTorch baseline")
+    a("--json", action="store_true", help="print one JSON object as the last line")
+
+
+# ----- measurement ------------------------------------------------------------------------------
+
+
+def summarise(values_ms: np.ndarray, name: str) -> dict:
+    """{name_p50_ms, name_p99_ms, name_max_ms, name_mean_ms} of a 1-D array of ms."""
+    out = {f"{name}_{tag}_ms": float(np.percentile(values_ms, q)) for tag, q in PERCENTILES}
+    out[f"{name}_max_ms"] = float(values_ms.max())
+    out[f"{name}_mean_ms"] = float(values_ms.mean())
+    return out
+
+
+def pass_figures(engine, n: int, paced: bool) -> dict:
+    """Figures of the first n frames an engine emitted (n <= TIMING_FRAMES)."""
+    from engine.loop import FPS, PARTS
+    out = summarise(engine.step_ms[:n], "frame")
+    for row, part in enumerate(PARTS):
+        out.update(summarise(engine.part_ms[row, :n], part))
+    if paced:
+        period_s = 1.0 / FPS
+        emit = engine.emit_times[:n] - engine.clock.t0
+        start = emit - engine.step_ms[:n] / 1e3
+        # lateness after the latest grid point t0 + k / 30 (frames after an overrun sit on a later k)
+        out.update(summarise(np.mod(start, period_s) * 1e3, "wake_dev"))
+        out.update(summarise(np.mod(emit, period_s) * 1e3, "emit_dev"))
+        out["overruns"] = int(engine.clock.overruns)
+    return out
+
+
+class TorchStep:
+    """The DancerModel interface (encode/decode/step/state/reset) with the step done by torch.
+
+    onnx_model: the DancerModel whose normalisation, prime and sizes it borrows.
+    net: export.model.MDRNN of the same hidden sizes and mixtures.
+    """
+
+    def __init__(self, onnx_model, net, threads: int = 1):
+        import torch
+        torch.set_num_threads(int(threads))
+        self.torch, self.net, self.inner = torch, net.float().eval(), onnx_model
+        self.hidden, self.mixtures, self.n_features = onnx_model.hidden, onnx_model.mixtures, onnx_model.n_features
+        self.prime_poses, self.prime_features = onnx_model.prime_poses, onnx_model.prime_features
+        self.pose_min, self.pose_max = onnx_model.pose_min, onnx_model.pose_max
+        self.batch = 0
+        self.reset(batch=onnx_model.batch)
+
+    def encode(self, poses_m, features_raw):
+        return self.inner.encode(poses_m, features_raw)
+
+    def decode(self, units):
+        return self.inner.decode(units)
+
+    def reset(self, batch: int | None = None) -> None:
+        if batch is not None:
+            self.batch = int(batch)
+        self._state = self.net.zero_state(self.batch)
+
+    @property
+    def state(self) -> list[np.ndarray]:
+        return [t.numpy().copy() for pair in self._state for t in pair]
+
+    @state.setter
+    def state(self, arrays) -> None:
+        t = [self.torch.from_numpy(np.array(a, np.float32)) for a in arrays]
+        self.batch = t[0].shape[0]
+        self._state = [(t[i], t[i + 1]) for i in range(0, len(t), 2)]
+
+    def step(self, frame: np.ndarray):
+        with self.torch.no_grad():
+            pi, mu, sigma, self._state = self.net.step(self.torch.from_numpy(np.ascontiguousarray(frame)), self._state)
+        return pi.numpy(), mu.numpy(), sigma.numpy()
+
+
+def torch_net(checkpoint: dict | None, model):
+    """An MDRNN for the baseline: the checkpoint's, else random weights of the model's shape."""
+    from export.onnx import build_model, random_checkpoint
+    if checkpoint is None:
+        checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures)
+    return build_model(checkpoint)
+
+
+def make_engine(model, song: np.ndarray, sink_address, dancers: int, prewarm_ms: float, seed: int = 0):
+    from engine.loop import Engine
+    from engine.osc_out import FrameEncoder, OscSender
+    from engine.sampler import MixtureSampler
+    from engine.sources import ArraySource
+    prefixes = ["/dancer"] if dancers == 1 else [f"/dancer/{i}" for i in range(dancers)]
+    return Engine(model, MixtureSampler(seed=seed, batch=dancers), source=ArraySource(song, 44_100, loop=True),
+                  sender=OscSender([sink_address]), encoder=[FrameEncoder(prefix=p) for p in prefixes],
+                  dancers=dancers, prewarm_ms=prewarm_ms)
+
+
+def run_passes(model, song, dancers: int, seconds: float, prewarm_ms: float, torch_model=None, log=None) -> dict:
+    """All passes on one model; -> the flat dict of figures (see the module docstring)."""
+    from engine.loop import FPS, TIMING_FRAMES
+    n = max(2, min(int(round(seconds * FPS)), TIMING_FRAMES))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SINK_RCVBUF_BYTES)
+    sink.bind(("127.0.0.1", 0))
+    say = log or (lambda text: None)
+    out = {"frames": n}
+    try:
+        say(f"back to back: {n} frames")
+        eng = make_engine(model, song, sink.getsockname(), dancers, 0.0)
+        for k in range(n):
+            eng.tick(k / FPS)
+        out.update({f"b2b_{k}": v for k, v in pass_figures(eng, n, paced=False).items()})
+
+        say(f"paced at {FPS} Hz: {n / FPS:.1f} s" + (f" (prewarm {prewarm_ms:g} ms)" if prewarm_ms > 0 else ""))
+        eng = make_engine(model, song, sink.getsockname(), dancers, prewarm_ms)
+        eng.run(seconds=n / FPS)
+        out.update(pass_figures(eng, min(eng.frame, n), paced=True))
+
+        if prewarm_ms > 0:
+            say(f"paced at {FPS} Hz without prewarm: {n / FPS:.1f} s")
+            eng = make_engine(model, song, sink.getsockname(), dancers, 0.0)
+            eng.run(seconds=n / FPS)
+            out.update({f"noprewarm_{k}": v for k, v in pass_figures(eng, min(eng.frame, n), paced=True).items()})
+            out["noprewarm_over_prewarm_step_p99"] = out["noprewarm_step_p99_ms"] / out["step_p99_ms"]
+
+        if torch_model is not None:
+            say(f"torch eager nn.LSTM, paced at {FPS} Hz: {n / FPS:.1f} s")
+            eng = make_engine(torch_model, song, sink.getsockname(), dancers, 0.0)
+            eng.run(seconds=n / FPS)
+            out.update({f"torch_{k}": v for k, v in pass_figures(eng, min(eng.frame, n), paced=True).items()})
+            for key in ("frame_p50", "frame_p99", "step_p50", "step_p99"):
+                out[f"torch_over_onnx_{key}"] = out[f"torch_{key}_ms"] / out[f"{key}_ms"]
+    finally:
+        sink.close()
+    out["paced_over_b2b_frame_p50"] = out["frame_p50_ms"] / out["b2b_frame_p50_ms"]
+    out["paced_over_b2b_step_p99"] = out["step_p99_ms"] / out["b2b_step_p99_ms"]
+    return out
+
+
+# ----- command ----------------------------------------------------------------------------------
+
+
+def _have_torch() -> bool:
+    import importlib.util
+    return importlib.util.find_spec("torch") is not None
+
+
+def resolve_model(args, workdir: str):
+    """-> (path, checkpoint dict or None, description)."""
+    if args.int8 and not args.preset:
+        raise UsageError("--int8 goes with --preset (export a model with `dancer export --int8` for --model)")
+    if args.model:
+        if not os.path.isfile(args.model):
+            raise UsageError(f"--model {args.model}: no such file")
+        return args.model, None, args.model
+    preset = args.preset
+    if preset is None:
+        from engine.run import default_model_path
+        try:
+            path = default_model_path()
+            return path, None, path
+        except UsageError:
+            preset = "small"
+    if not _have_torch():
+        raise UsageError(f"--preset {preset} builds a random model and needs torch (pip install 'dancer[train]'); "
+                         "or give --model")
+    from export.onnx import export_checkpoint, random_checkpoint
+    checkpoint = random_checkpoint(preset, seed=0)
+    path = os.path.join(workdir, f"{preset}{'_int8' if args.int8 else ''}.onnx")
+    export_checkpoint(checkpoint, path, int8=args.int8, parity_steps=PARITY_STEPS)
+    return path, checkpoint, f"random {preset}{' int8' if args.int8 else ''}"
+
+
+def _check(args) -> None:
+    if not (args.seconds > 0 and math.isfinite(args.seconds)):
+        raise UsageError(f"--seconds {args.seconds}: must be > 0")
+    if args.dancers < 1:
+        raise UsageError(f"--dancers {args.dancers}: must be >= 1")
+    if args.threads < 1:
+        raise UsageError(f"--threads {args.threads}: must be >= 1")
+    if not 0 <= args.prewarm_ms < 1000 / 30:
+        raise UsageError(f"--prewarm-ms {args.prewarm_ms}: must be in [0, 33.3)")
+    if args.pin_cpu is not None and args.pin_cpu not in os.sched_getaffinity(0):
+        raise UsageError(f"--pin-cpu {args.pin_cpu}: not one of this process's CPUs {sorted(os.sched_getaffinity(0))}")
+
+
+def report_lines(fig: dict) -> list[str]:
+    lines = [f"model {fig['model']} hidden {fig['hidden']} dancers {fig['dancers']} threads {fig['threads']} "
+             f"prewarm {fig['prewarm_ms']:g} ms {fig['scheduler']} load {fig['load_avg_1m_before']:.2f}->{fig['load_avg_1m_after']:.2f}",
+             f"{'pass':<10} {'part':<9} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"]
+    for tag in ("b2b_", "", "noprewarm_", "torch_"):
+        if f"{tag}frame_p50_ms" not in fig:
+            continue
+        for part in ("frame", "features", "step", "sample", "osc", "wake_dev", "emit_dev"):
+            if f"{tag}{part}_p50_ms" in fig:
+                lines.append(f"{(tag.rstrip('_') or 'paced'):<10} {part:<9} {fig[f'{tag}{part}_p50_ms']:8.3f} "
+                             f"{fig[f'{tag}{part}_p99_ms']:8.3f} {fig[f'{tag}{part}_max_ms']:8.3f}")
+        if f"{tag}overruns" in fig:
+            lines.append(f"{(tag.rstrip('_') or 'paced'):<10} overruns {fig[f'{tag}overruns']}")
+    lines.append(f"paced / back-to-back: frame p50 {fig['paced_over_b2b_frame_p50']:.2f}x, "
+                 f"step p99 {fig['paced_over_b2b_step_p99']:.2f}x")
+    if "torch_over_onnx_frame_p99" in fig:
+        lines.append(f"torch eager / onnxruntime at 30 Hz: frame p99 {fig['torch_over_onnx_frame_p99']:.2f}x, "
+                     f"step p99 {fig['torch_over_onnx_step_p99']:.2f}x")
+    return lines
+
+
+def main(args: argparse.Namespace) -> int:
+    _check(args)
+    from engine import features, sampler
+    from engine.model import DancerModel
+    from engine.music import make_stimulus
+
+    if args.pin_cpu is not None:
+        os.sched_setaffinity(0, {args.pin_cpu})
+    realtime = None
+    if args.realtime:
+        from engine.loop import set_realtime
+        why = set_realtime()
+        if why is not None:
+            raise UsageError(f"--realtime: cannot switch to SCHED_FIFO ({why})")
+        realtime = "SCHED_FIFO"
+    log = (lambda text: print(f"bench: {text}", file=sys.stderr, flush=True))
+    load_before = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="dancer-bench-") as workdir:
+        path, checkpoint, description = resolve_model(args, workdir)
+        model = DancerModel(path, threads=args.threads)
+    features.warm_up()
+    sampler.warm_up()
+    torch_model = None
+    if not args.no_torch and _have_torch():
+        torch_model = TorchStep(model, torch_net(checkpoint, model), threads=args.threads)
+    song = make_stimulus(SONG, seconds=max(10.0, min(args.seconds, 60.0)), seed=0)
+    fig = {"model": description, "hidden": list(model.hidden), "dancers": args.dancers, "threads": args.threads,
+           "prewarm_ms": float(args.prewarm_ms), "pin_cpu": args.pin_cpu, "scheduler": realtime or "normal", "seconds": float(args.seconds),
+           "cpus": len(os.sched_getaffinity(0)), "torch_baseline": torch_model is not None,
+           "load_avg_1m_before": load_before}
+    fig.update(run_passes(model, song, args.dancers, args.seconds, args.prewarm_ms, torch_model, log))
+    fig["load_avg_1m_after"] = os.getloadavg()[0]
+    stream = sys.stderr if args.json else sys.stdout
+    for line in report_lines(fig):
+        print(line, file=stream)
+    if args.json:
+        print(json.dumps(fig), flush=True)
+    return 0

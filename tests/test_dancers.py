@@ -1,0 +1,146 @@
+"""Many dancers from one engine: one batched step per frame, each dancer independent.
+
+A batched step of N dancers must equal N single-dancer runs (own state, own prime offset, own
+sampler stream), and `dancer run --dancers 3` must send three complete, different skeletons.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from pythonosc.osc_bundle import OscBundle
+
+from engine.loop import Engine, prime_offsets
+from engine.model import DancerModel
+from engine.sampler import MixtureSampler
+from engine.skeleton import JOINTS
+
+LOW_SIGMA_T = 1e-4  # keeps the random model's draws inside the pose range (no resets)
+FEATS = np.array([0.5, 0.02, 0.005])
+STEPS = 12
+N = 3
+
+
+def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> np.ndarray:
+    """Dancer `dancer` of `dancers` done alone at batch 1 -> poses (STEPS, 66) metres.
+
+    Its sampler stream is the sampler's stream `dancer` (a batch of dancer + 1 streams, only its
+    row used: the sampler's streams do not depend on the batch size)."""
+    model = DancerModel(path)
+    sampler = MixtureSampler(seed=seed, batch=dancer + 1)
+    poses, feats = model.prime_poses, model.prime_features
+    n = len(poses)
+    offset = prime_offsets(n, dancers)[dancer]
+
+    def draw(pi, mu, sigma):
+        rows = dancer + 1
+        units = sampler.sample(np.repeat(pi, rows, 0), np.repeat(mu, rows, 0), np.repeat(sigma, rows, 0), 1.0, LOW_SIGMA_T)
+        return units[dancer:dancer + 1].copy()
+
+    for t in range(n):
+        idx = (offset + t) % n
+        out = model.step(model.encode(poses[idx][None], feats[idx][None]))
+    pose = model.decode(draw(*out))[0]
+    result = []
+    for _ in range(STEPS):
+        out = model.step(model.encode(pose[None], FEATS[None]))
+        pose = model.decode(draw(*out))[0]
+        result.append(pose)
+    return np.stack(result)
+
+
+def test_batched_step_equals_single_dancer_runs(random_model_path):
+    eng = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), dancers=N, sigma_temperature=LOW_SIGMA_T)
+    batched = np.stack([eng.step(FEATS).copy() for _ in range(STEPS)])  # (STEPS, N, 66)
+    assert batched.shape == (STEPS, N, 66) and eng.stats["resets"] == 0
+    for i in range(N):
+        alone = _single_dancer_run(random_model_path, i, N)
+        # a batched GEMM may round differently from batch 1: 1e-5 m is far below any motion
+        np.testing.assert_allclose(batched[:, i], alone, atol=1e-5, rtol=0)
+    # and they are different dancers (own prime offset, own stream)
+    for i in range(N):
+        for j in range(i + 1, N):
+            assert np.abs(batched[:, i] - batched[:, j]).max() > 1e-3
+
+
+def test_a_diverged_dancer_resets_alone(random_model_path):
+    def run(poison: bool):
+        eng = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), dancers=N, sigma_temperature=LOW_SIGMA_T)
+        eng.step(FEATS)
+        if poison:
+            state = eng.model.state
+            for array in state:
+                array[1] = np.nan  # dancer 1 blows up
+            eng.model.state = state
+        out = [eng.step(FEATS).copy() for _ in range(3)]
+        return np.stack(out), eng
+
+    clean, _ = run(False)
+    poisoned, eng = run(True)
+    assert eng.stats["resets"] == 1  # dancer 1 only, once: its snapshot state is back
+    assert np.isfinite(poisoned).all()
+    np.testing.assert_array_equal(poisoned[:, [0, 2]], clean[:, [0, 2]])  # the others never noticed
+
+
+def _parse(data: bytes) -> dict:
+    bundle = OscBundle(data)
+    return {m.address: list(m.params) for m in bundle}
+
+
+def test_run_with_three_dancers_sends_three_complete_different_skeletons(random_model_path, tmp_path):
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    rx.settimeout(0.5)
+    ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ctl.bind(("127.0.0.1", 0))
+    ctl_port = ctl.getsockname()[1]
+    ctl.close()
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", ".numba_cache"))
+    proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "run", "--model", str(random_model_path),
+                             "--dancers", str(N), "--seconds", "1.5", "--sigma-temperature", "0.01",
+                             "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{ctl_port}"],
+                            env=env, stderr=subprocess.PIPE)
+    bundles = []
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            try:
+                bundles.append(_parse(rx.recv(65536)))
+            except socket.timeout:
+                if proc.poll() is not None:
+                    break
+        err = proc.communicate(timeout=20)[1].decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        rx.close()
+    assert proc.returncode == 0, err
+    by_dancer = {i: [b for b in bundles if f"/dancer/{i}/pose" in b] for i in range(N)}
+    for i in range(N):
+        got = by_dancer[i]
+        assert len(got) >= 30, f"dancer {i}: {len(got)} bundles in 1.5 s at 30 Hz"
+        want = {f"/dancer/{i}/frame", f"/dancer/{i}/pose", f"/dancer/{i}/features"}
+        want |= {f"/dancer/{i}/joint/{name}" for name in JOINTS}
+        for bundle in got:
+            assert set(bundle) == want  # one complete skeleton per bundle, nothing of another dancer
+            assert len(bundle[f"/dancer/{i}/pose"]) == 66 and np.isfinite(bundle[f"/dancer/{i}/pose"]).all()
+    assert not any("/dancer/pose" in b for b in bundles)  # no un-numbered stream when N > 1
+    # the same frame index of different dancers: different poses (independent dancers)
+    frames = [{b[f"/dancer/{i}/frame"][0]: np.array(b[f"/dancer/{i}/pose"]) for b in by_dancer[i]} for i in range(N)]
+    common = sorted(set(frames[0]) & set(frames[1]) & set(frames[2]))
+    assert len(common) >= 20
+    for k in common[:20]:
+        assert np.abs(frames[0][k] - frames[1][k]).max() > 1e-4 and np.abs(frames[1][k] - frames[2][k]).max() > 1e-4
+
+
+@pytest.mark.parametrize("value", ["0", "-2"])
+def test_dancers_below_one_is_a_usage_error(value):
+    from engine.cli import main
+    assert main(["run", "--dancers", value, "--seconds", "1"]) == 2

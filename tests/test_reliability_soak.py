@@ -1,0 +1,141 @@
+"""Soak: the engine built by `dancer run` (build_engine: noise source, control port, real UDP
+sender, recorder) run by Engine.run for a long stretch of frames on an accelerated clock (no
+sleeping: frame k is at clock time k/30 but comes as fast as the CPU allows).
+
+CI runs SOAK_FRAMES (5 minutes of frames); DANCER_SOAK_FRAMES=108000 runs the full hour
+(about 60-100 s on a loaded 2-core machine). Checked: RSS flat, no NaN, frame count exact, the
+free-running dance still moving at the end and within the divergence bounds, per-frame compute
+not growing. DANCER_SOAK_REALTIME_S=600 adds a real-time soak (skipped by default).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from engine.normalise import MIN_SPAN_M
+
+SOAK_FRAMES = int(os.environ.get("DANCER_SOAK_FRAMES", 9000))
+RSS_GROWTH_LIMIT_KB = 8 * 1024  # after warm-up; a leak of one 264-byte pose per frame alone is 2.4 MB over 9000
+
+
+def rss_kb() -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmRSS")
+
+
+class AcceleratedClock:
+    """FrameClock's interface without waiting: every deadline is met at once."""
+
+    def __init__(self):
+        self.k = 0
+        self.overruns = 0
+        self.period_s = 1 / 30
+
+    def restart(self):
+        self.k = 0
+
+    def clock(self):
+        return self.k * self.period_s
+
+    def deadline(self, k):
+        return k * self.period_s
+
+    def wait_next(self):
+        self.k += 1
+        return self.k
+
+
+def _opts(model_path, **extra):
+    from engine.run import DEFAULTS
+    opts = dict(DEFAULTS)
+    opts.update(model=str(model_path), osc_in="127.0.0.1:0", sigma_temperature=1e-3, **extra)
+    return opts
+
+
+def test_accelerated_soak_no_growth_no_nan_still_dancing(random_model_path, tmp_path):
+    from engine.run import Recorder, build_engine
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    received = [0]
+    stop = threading.Event()
+
+    def drain():  # a real receiver, so the sends are real and the socket buffer never fills
+        rx.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                rx.recv(65536)
+                received[0] += 1
+            except socket.timeout:
+                pass
+
+    t = threading.Thread(target=drain, daemon=True)
+    t.start()
+    engine = build_engine(_opts(random_model_path, osc_out=[f"127.0.0.1:{rx.getsockname()[1]}"]))
+    engine.recorder = Recorder(str(tmp_path / "soak.npy"))
+    engine.clock = AcceleratedClock()
+    engine.prewarmer = None
+    engine.source.start()
+    rss, step_ms = [], []
+
+    def report(eng):  # every REPORT_S of clock time
+        if eng.frame % 1500 < 15:
+            rss.append(rss_kb())
+            n = min(eng.frame, 1000)
+            step_ms.append(float(np.median(eng.step_ms[[(eng.frame - 1 - i) % len(eng.step_ms) for i in range(n)]])))
+
+    try:
+        engine.run(seconds=SOAK_FRAMES / 30, report=report)
+    finally:
+        engine.control.close()
+        engine.recorder.close()
+        stop.set()
+        t.join(2)
+        rx.close()
+    assert engine.frame == SOAK_FRAMES
+    poses = np.load(tmp_path / "soak.npy", mmap_mode="r")
+    feats = np.load(tmp_path / "soak.features.npy", mmap_mode="r")
+    assert len(poses) == len(feats) == SOAK_FRAMES  # frame count exact, every frame recorded
+    assert np.isfinite(poses).all() and np.isfinite(feats).all()
+    assert received[0] >= 0.95 * SOAK_FRAMES  # loopback UDP at full speed may drop a few
+    growth = rss[-1] - rss[1]  # rss[0] is still warm-up (first onnxruntime arenas, numba)
+    print(f"\nsoak {SOAK_FRAMES} frames: RSS {rss[1]} -> {rss[-1]} kB (growth {growth} kB), "
+          f"median step ms first {step_ms[1]:.3f} last {step_ms[-1]:.3f}, resets {engine.stats['resets']}")
+    assert growth < RSS_GROWTH_LIMIT_KB
+    assert step_ms[-1] < 2.5 * step_ms[1] + 0.5  # no slow-down (generous: the CPU is shared)
+    model = engine.model
+    span = np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
+    lo, hi = model.pose_min - 0.5 * span - 1e-6, model.pose_max + 0.5 * span + 1e-6
+    flat = np.asarray(poses[-3000:]).reshape(-1, 66)
+    assert (flat >= lo).all() and (flat <= hi).all()
+    # still moving: in the last 100 s, mean frame-to-frame motion at least a tenth of the first 100 s
+    first = np.abs(np.diff(np.asarray(poses[:3000]).reshape(-1, 66), axis=0)).mean()
+    last = np.abs(np.diff(flat, axis=0)).mean()
+    assert last > 0.1 * first and last > 1e-4
+    assert np.asarray(feats[:, 1]).std() > 0  # the noise kept feeding the features
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("DANCER_SOAK_REALTIME_S"), reason="set DANCER_SOAK_REALTIME_S=600 to run")
+def test_real_time_soak(random_model_path, tmp_path):
+    from engine.run import Recorder, build_engine
+    seconds = float(os.environ["DANCER_SOAK_REALTIME_S"])
+    engine = build_engine(_opts(random_model_path, osc_out=["127.0.0.1:9"]))
+    engine.recorder = Recorder(str(tmp_path / "rt.npy"))
+    engine.source.start()
+    rss = []
+    engine.run(seconds=seconds, report=lambda e: rss.append(rss_kb()) if e.frame % 900 < 15 else None)
+    engine.control.close()
+    engine.recorder.close()
+    n = int(round(seconds * 30))
+    assert engine.frame >= n - engine.clock.overruns * 3 and rss[-1] - rss[1] < RSS_GROWTH_LIMIT_KB
+    poses = np.load(tmp_path / "rt.npy")
+    assert np.isfinite(poses).all()
