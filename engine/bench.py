@@ -195,8 +195,11 @@ def run_passes(model, song, dancers: int, seconds: float, prewarm_ms: float, tor
 
 
 def _have_torch() -> bool:
-    import importlib.util
-    return importlib.util.find_spec("torch") is not None
+    try:
+        import torch  # noqa: F401  (only when a baseline or a --preset model is wanted)
+    except ImportError:
+        return False
+    return True
 
 
 def resolve_model(args, workdir: str):

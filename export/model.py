@@ -17,6 +17,14 @@ linear in x, which keeps the NLL's gradient well conditioned as sigma shrinks, a
 `sigma_min` (normalised units, 1e-4 of the training range ≈ 0.1 mm) stops the density from
 collapsing onto a single training point. For x > 0 it grows linearly rather than exponentially,
 so a large activation cannot blow sigma up.
+
+`residual=True` (the small preset) makes the head predict each component's mean *relative to the
+input pose*: mu = pose_t + head. The graph's outputs are unchanged (mu is still the absolute next
+pose in normalised units), but the untrained network starts at the hold-last-pose predictor instead
+of at an arbitrary pose. At 30 Hz the next pose is within ~0.03 normalised units of the current one,
+so a plain head spends most of a CPU training budget learning the identity, and a short run never
+reaches even constant-velocity extrapolation's likelihood (measured: val NLL -54 nats/frame after
+6 epochs against constant velocity's -209). The paper preset keeps the paper's absolute head.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ class MDRNNConfig:
     mixtures: int = 3
     sigma_min: float = 1e-4  # normalised pose units: floor on every component's std
     preset: str = "paper"
+    residual: bool = False  # mu relative to the input pose (the first n_outputs inputs)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)  # a checkpoint stores it as a list
@@ -55,7 +64,7 @@ PRESETS: dict[str, MDRNNConfig] = {
     # passes over the synthetic dataset fits in ~20 minutes, and one ONNX step costs well under a
     # millisecond, leaving the live engine's 33 ms frame almost free. Width 256 in the first layer is
     # enough for 54 synthetic recordings: the paper's 8.5 M parameters would overfit and take hours.
-    "small": MDRNNConfig(hidden=(256, 128, 64), mixtures=3, preset="small"),
+    "small": MDRNNConfig(hidden=(256, 128, 64), mixtures=3, preset="small", residual=True),
 }
 
 State = list[tuple[torch.Tensor, torch.Tensor]]
@@ -95,7 +104,10 @@ class MDRNN(nn.Module):
         for lstm, (h0, c0) in zip(self.lstms, state):
             h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
             new_state.append((hn.squeeze(0), cn.squeeze(0)))
-        return (*self._mixture(self.head(h)), new_state)
+        pi_logits, mu, sigma = self._mixture(self.head(h))
+        if self.cfg.residual:
+            mu = mu + x[..., : self.cfg.n_outputs].unsqueeze(-2)
+        return pi_logits, mu, sigma, new_state
 
     def step(self, x: torch.Tensor, state: State):
         """One frame: x (B, n_inputs) -> pi_logits (B, K), mu (B, K, D), sigma (B, K, D), state."""

@@ -114,8 +114,12 @@ def _joint_names() -> list[str]:
 
 
 def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, ...] | None = None,
-                      mixtures: int | None = None) -> dict:
+                      mixtures: int | None = None, residual: bool = False) -> dict:
     """A checkpoint dict of the train.py form with random weights, for tests and benchmarks.
+
+    residual: the head's mean relative to the input pose (export/model.py). Off by default: with
+    random weights an absolute head gives a model that wanders over the whole training range, which
+    is what the engine's tests are calibrated on; the trained small preset is residual.
 
     pose_min/max: the rest pose +- 0.4 m per coordinate (the root's own span stays tiny, as a
     root-centred dataset gives); feature_norm fitted on plausible raw features; a PRIME_FRAMES prime
@@ -126,7 +130,7 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
     from engine.skeleton import INDEX, REST_POSE_M
     from export.model import MDRNN, PRESETS
 
-    cfg = dataclasses.replace(PRESETS[preset])
+    cfg = dataclasses.replace(PRESETS[preset], residual=bool(residual))
     if hidden is not None:
         cfg = dataclasses.replace(cfg, hidden=tuple(hidden))
     if mixtures is not None:

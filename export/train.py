@@ -36,9 +36,10 @@ Defaults are sized for the small preset on the synthetic dataset (47 training re
 frames) on 2 CPU cores: stride 20 gives 3525 windows of 300 frames, 1.06 M frames per epoch,
 about 2.2 minutes per epoch at one thread (~8 000 frames/s measured on an idle core; ~13 000
 with --threads 2); 10 epochs fit in ~22 minutes. Stride 1 (the paper's 70 500 windows) would be
-20x longer per epoch for the same number of updates per minute. Pose noise 0.02 (normalised
-units) is about 2/3 of the synthetic data's per-frame change (std 0.03), so the last frame no
-longer gives the next one away and the audio features are worth more to the model.
+20x longer per epoch for the same number of updates per minute. Pose noise 0.003 (normalised
+units) is a tenth of the synthetic data's per-frame change (std 0.03): enough that the model cannot
+copy exact history, small enough that it can still beat constant-velocity extrapolation. (0.02-0.05
+made every sigma wider than the per-frame change: val NLL -54 against constant velocity's -209.)
 """
 
 from __future__ import annotations
@@ -90,8 +91,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed for weights, shuffling and noise")
     parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads per process (default 1)")
-    parser.add_argument("--pose-noise", type=float, default=0.02,
-                        help="std of Gaussian noise on input poses, normalised units (default 0.02)")
+    parser.add_argument("--pose-noise", type=float, default=0.003,
+                        help="std of Gaussian noise on input poses, normalised units (default 0.003)")
     parser.add_argument("--max-minutes", type=float, default=None,
                         help="wall-clock budget; training ends gracefully when it is spent")
     parser.add_argument("--auto-condition", default=None, metavar="GT,GEN",

@@ -14,6 +14,10 @@ from engine.cli import main
 from engine.loop import PARTS
 
 SECONDS = 2.0
+# a child-process prelude that makes `import torch` fail as if torch were not installed
+NO_TORCH = ("import sys\nclass _NoTorch:\n    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] == 'torch':\n            raise ImportError('no torch here')\n"
+            "sys.meta_path.insert(0, _NoTorch())\n")
 
 
 @pytest.fixture(scope="module")
@@ -63,3 +67,22 @@ def test_bench_parts_add_up_to_no_more_than_the_frame(bench_json, tag):
 def test_bench_bad_arguments_exit_2(argv, capsys):
     assert main(argv) == 2
     assert "dancer bench: error:" in capsys.readouterr().err
+
+
+def test_bench_without_torch_runs_with_no_baseline(random_model_path):
+    # torch made unimportable in the child: the bench must still measure the engine, just no baseline
+    code = (NO_TORCH + "from engine.cli import main; "
+            f"sys.exit(main(['bench', '--model', {str(random_model_path)!r}, '--seconds', '1', '--json']))")
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", ".numba_cache"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    fig = json.loads(out.stdout.strip().splitlines()[-1])
+    assert fig["torch_baseline"] is False and not any(k.startswith("torch_") for k in fig if k != "torch_baseline")
+    assert math.isfinite(fig["frame_p99_ms"]) and fig["frames"] == 30
+
+
+def test_bench_preset_without_torch_is_a_usage_error():
+    code = (NO_TORCH + "from engine.cli import main; "
+            "sys.exit(main(['bench', '--preset', 'small', '--seconds', '1']))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "needs torch" in out.stderr

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pythonosc.osc_bundle import OscBundle
 
-from engine.loop import Engine, prime_offsets
+from engine.loop import OUT_OF_RANGE_FRACTION, Engine, prime_offsets
 from engine.model import DancerModel
 from engine.sampler import MixtureSampler
 from engine.skeleton import JOINTS
@@ -27,11 +27,12 @@ STEPS = 12
 N = 3
 
 
-def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> np.ndarray:
-    """Dancer `dancer` of `dancers` done alone at batch 1 -> poses (STEPS, 66) metres.
+def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> tuple[np.ndarray, int]:
+    """Dancer `dancer` of `dancers` done alone at batch 1 -> (poses (STEPS, 66) metres, resets).
 
     Its sampler stream is the sampler's stream `dancer` (a batch of dancer + 1 streams, only its
-    row used: the sampler's streams do not depend on the batch size)."""
+    row used: the sampler's streams do not depend on the batch size). The bad-output rule is the
+    contract's: a non-finite or out-of-range draw restores the prime snapshot and repeats the pose."""
     model = DancerModel(path)
     sampler = MixtureSampler(seed=seed, batch=dancer + 1)
     poses, feats = model.prime_poses, model.prime_features
@@ -41,28 +42,40 @@ def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> np.nda
     def draw(pi, mu, sigma):
         rows = dancer + 1
         units = sampler.sample(np.repeat(pi, rows, 0), np.repeat(mu, rows, 0), np.repeat(sigma, rows, 0), 1.0, LOW_SIGMA_T)
-        return units[dancer:dancer + 1].copy()
+        row = units[dancer:dancer + 1].copy()
+        good = (not sampler.last_bad[dancer] and np.isfinite(row).all()
+                and row.min() >= -OUT_OF_RANGE_FRACTION and row.max() <= 1 + OUT_OF_RANGE_FRACTION)
+        return row, good
 
     for t in range(n):
         idx = (offset + t) % n
         out = model.step(model.encode(poses[idx][None], feats[idx][None]))
-    pose = model.decode(draw(*out))[0]
-    result = []
+    units, good = draw(*out)
+    pose = model.decode(units)[0] if good else poses[-1]
+    snapshot = model.state
+    result, resets = [], 0
     for _ in range(STEPS):
-        out = model.step(model.encode(pose[None], FEATS[None]))
-        pose = model.decode(draw(*out))[0]
+        units, good = draw(*model.step(model.encode(pose[None], FEATS[None])))
+        if good:
+            pose = model.decode(units)[0]
+        else:
+            resets += 1
+            model.state = snapshot
         result.append(pose)
-    return np.stack(result)
+    return np.stack(result), resets
 
 
 def test_batched_step_equals_single_dancer_runs(random_model_path):
     eng = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), dancers=N, sigma_temperature=LOW_SIGMA_T)
     batched = np.stack([eng.step(FEATS).copy() for _ in range(STEPS)])  # (STEPS, N, 66)
-    assert batched.shape == (STEPS, N, 66) and eng.stats["resets"] == 0
+    assert batched.shape == (STEPS, N, 66)
+    total_resets = 0
     for i in range(N):
-        alone = _single_dancer_run(random_model_path, i, N)
+        alone, resets = _single_dancer_run(random_model_path, i, N)
+        total_resets += resets
         # a batched GEMM may round differently from batch 1: 1e-5 m is far below any motion
         np.testing.assert_allclose(batched[:, i], alone, atol=1e-5, rtol=0)
+    assert eng.stats["resets"] == total_resets  # and each dancer reset exactly when it would alone
     # and they are different dancers (own prime offset, own stream)
     for i in range(N):
         for j in range(i + 1, N):
@@ -73,19 +86,24 @@ def test_a_diverged_dancer_resets_alone(random_model_path):
     def run(poison: bool):
         eng = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), dancers=N, sigma_temperature=LOW_SIGMA_T)
         eng.step(FEATS)
+        before = eng.last_poses.copy()
         if poison:
             state = eng.model.state
             for array in state:
                 array[1] = np.nan  # dancer 1 blows up
             eng.model.state = state
-        out = [eng.step(FEATS).copy() for _ in range(3)]
-        return np.stack(out), eng
+        eng.step(FEATS)
+        return eng, before
 
     clean, _ = run(False)
-    poisoned, eng = run(True)
-    assert eng.stats["resets"] == 1  # dancer 1 only, once: its snapshot state is back
-    assert np.isfinite(poisoned).all()
-    np.testing.assert_array_equal(poisoned[:, [0, 2]], clean[:, [0, 2]])  # the others never noticed
+    poisoned, before = run(True)
+    assert poisoned.stats["resets"] >= 1 and np.isfinite(poisoned.last_poses).all()
+    np.testing.assert_array_equal(poisoned.last_poses[1], before[1])  # dancer 1 repeats its last good pose
+    snapshot = poisoned._snapshot[0]
+    for got, want, other in zip(poisoned.model.state, snapshot, clean.model.state):
+        np.testing.assert_array_equal(got[1], want[1])  # dancer 1's state is its prime snapshot again
+        np.testing.assert_array_equal(got[[0, 2]], other[[0, 2]])  # the others never noticed
+    np.testing.assert_array_equal(poisoned.last_poses[[0, 2]], clean.last_poses[[0, 2]])
 
 
 def _parse(data: bytes) -> dict:

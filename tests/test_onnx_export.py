@@ -17,7 +17,7 @@ import onnxruntime as ort  # noqa: E402
 
 from engine.errors import UsageError  # noqa: E402
 from export import onnx as export_onnx  # noqa: E402
-from export.onnx import ExportCheckError, build_model, export_checkpoint, parity_inputs  # noqa: E402
+from export.onnx import ExportCheckError, build_model, export_checkpoint, parity_inputs, random_checkpoint  # noqa: E402
 
 HIDDEN = (256, 128, 64)
 STATE_NAMES = ["h0", "c0", "h1", "c1", "h2", "c2"]
@@ -154,3 +154,20 @@ def test_cli_exports_a_saved_checkpoint(tmp_path, random_checkpoint_dict):
     assert res.returncode == 0, res.stderr
     assert "parity fp32 over 30 steps" in res.stderr and out.is_file()
     assert metadata(out)["parity"]["steps"] == 30
+
+
+def test_residual_head_exports_with_parity_and_mu_follows_the_input_pose(tmp_path):
+    """The small preset's head predicts mu relative to the input pose; the graph must carry that."""
+    ckpt = random_checkpoint(preset="small", seed=3, residual=True)
+    report = export_checkpoint(ckpt, tmp_path / "res.onnx", parity_steps=100)
+    assert report["parity"]["fp32_max"] <= 1e-4
+    sess = ort.InferenceSession(str(tmp_path / "res.onnx"), providers=["CPUExecutionProvider"])
+    zeros = {name: np.zeros((1, h), np.float32) for name, h in zip(STATE_NAMES, [h for h in HIDDEN for _ in "hc"])}
+    frame = np.zeros((1, 69), np.float32)
+    mu0 = sess.run(["mu"], {"frame": frame, **zeros})[0]
+    frame[0, :66] += 0.25
+    mu1 = sess.run(["mu"], {"frame": frame, **zeros})[0]
+    # shifting the input pose shifts every component's mean by about the same amount (plus the
+    # network's own, much smaller, response to the input)
+    shift = (mu1 - mu0).mean()
+    assert 0.15 < shift < 0.35
