@@ -15,19 +15,10 @@ import pytest
 import soundfile as sf
 
 from engine.skeleton import JOINTS
+from cli_helpers import DANCER, ENV, free_port  # noqa: E402
 
-DANCER = [sys.executable, "-m", "engine.cli"]
-ENV = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"))
 pyliblo3 = pytest.importorskip("pyliblo3")
 needs_oscdump = pytest.mark.skipif(shutil.which("oscdump") is None, reason="liblo-tools (oscdump) not installed")
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def parse_oscdump(text: str) -> list[dict]:

@@ -12,9 +12,8 @@ import soundfile as sf
 
 from engine.generate import generate
 from engine.model import DancerModel
+from cli_helpers import DANCER, ENV  # noqa: E402
 
-DANCER = [sys.executable, "-m", "engine.cli"]
-ENV = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"))
 
 
 def test_generate_writes_motion_and_features_equal_to_the_engine_path(random_model_path, tmp_path):

@@ -21,10 +21,9 @@ import numpy as np
 import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
+from cli_helpers import DANCER, ENV, free_port  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-DANCER = [sys.executable, "-m", "engine.cli"]
-ENV = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"))
 PD = ["pd", "-nogui", "-noaudio", "-nomidi", "-nrt", "-noprefs", "-stderr"]
 ENGINE_READY_S = 30.0  # onnxruntime + numba start-up on a loaded 2-core machine
 PD_RUN_S = 20.0  # the driver quits after ~3.5 s of its own delays
@@ -48,14 +47,6 @@ DRIVER_STEPS = [
     "dancer-status bang",                                    # status 5: moving again
     "pd quit",
 ]
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def driver_patch(pose_port: int) -> str:

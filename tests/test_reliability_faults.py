@@ -26,19 +26,11 @@ from engine.model import DancerModel
 from engine.osc_out import FrameEncoder, OscSender
 from engine.sampler import MixtureSampler
 from engine.sources import NoiseSource
+from cli_helpers import DANCER, free_port  # noqa: E402
+from cli_helpers import ENV as BASE_ENV  # noqa: E402
 
-ENV = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"),
-           JACK_NO_AUDIO_RESERVATION="1")
-DANCER = [sys.executable, "-m", "engine.cli"]
+ENV = dict(BASE_ENV, JACK_NO_AUDIO_RESERVATION="1")
 PERIOD_S = 1 / 30
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,20 +18,11 @@ import pytest
 
 from engine.control import CONTROL_TABLE, DEFAULT_IN, ControlPort, parse_packet
 from engine.osc_out import encode_message
+from cli_helpers import DANCER, ENV, free_port  # noqa: E402
 
-ENV = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"))
-DANCER = [sys.executable, "-m", "engine.cli"]
 PERIOD_S = 1 / 30
 FLOOD_PPS = 5000
 BASE_S, FLOOD_S = 3.0, 6.0
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def test_control_port_is_loopback_by_default():

@@ -146,3 +146,14 @@ def test_torchrun_two_processes_match_one(tiny, tmp_path):
         for key in ("train_nll", "val_nll", "val_nll_shuffled_audio"):
             np.testing.assert_allclose(float(rb[key]), float(ra[key]), rtol=1e-5, atol=0)
     assert _load(ddp / "last.pt")["step"] == _load(single / "last.pt")["step"] == 8
+
+
+def test_lr_decay_sets_each_epochs_rate_and_resume_reproduces_it(tiny, tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert _train(tiny, straight, "--epochs", "3", "--lr", "1e-3", "--lr-decay", "0.5") == 0
+    assert _load(straight / "last.pt")["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-3 * 0.5 ** 2)
+    assert _train(tiny, split, "--epochs", "1", "--lr", "1e-3", "--lr-decay", "0.5") == 0
+    assert _train(tiny, split, "--epochs", "3", "--lr", "1e-3", "--lr-decay", "0.5", "--resume") == 0
+    a, b = _load(straight / "last.pt")["model"], _load(split / "last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert _train(tiny, tmp_path / "bad", "--epochs", "1", "--lr-decay", "1.5") == 2
