@@ -459,7 +459,7 @@ def export_checkpoint(checkpoint: dict | str | os.PathLike, out_path: str | os.P
         check_graph(final)
         os.replace(final, out_path)
     return {"path": str(out_path), "bytes": out_path.stat().st_size, "quantization": meta["quantization"],
-            "parity": parity}
+            "opset": int(opset), "parameters": sum(p.numel() for p in model.parameters()), "parity": parity}
 
 
 # ----- CLI ------------------------------------------------------------------------------------
@@ -472,15 +472,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (>= {MIN_OPSET})")
     parser.add_argument("--parity-steps", type=int, default=PARITY_STEPS,
                         help="length of the torch-vs-onnxruntime check rollout, frames")
+    parser.add_argument("--no-card", action="store_true", help="do not write the model card NAME.md next to the model")
 
 
 def main(args: argparse.Namespace) -> int:
+    from export.model_card import write_model_card
+
+    checkpoint = load_checkpoint(args.checkpoint)
+    _check_checkpoint(checkpoint, str(args.checkpoint))
     try:
-        report = export_checkpoint(args.checkpoint, args.out, int8=args.int8, opset=args.opset,
+        report = export_checkpoint(checkpoint, args.out, int8=args.int8, opset=args.opset,
                                    parity_steps=args.parity_steps, verbose=True)
     except ExportCheckError as exc:
         print(f"dancer export: error: {exc}", file=sys.stderr)
         return 1
+    if not args.no_card:
+        card = write_model_card(checkpoint, args.checkpoint, report, report["parameters"])
+        print(f"wrote {card}")
     parity = report["parity"]
     int8 = f", int8 mu parity {parity['int8']['mu']:.2e}" if "int8" in parity else ""
     print(f"wrote {report['path']} ({report['bytes'] / 1e6:.1f} MB, {report['quantization']}); "

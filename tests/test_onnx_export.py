@@ -154,6 +154,11 @@ def test_cli_exports_a_saved_checkpoint(tmp_path, random_checkpoint_dict):
     assert res.returncode == 0, res.stderr
     assert "parity fp32 over 30 steps" in res.stderr and out.is_file()
     assert metadata(out)["parity"]["steps"] == 30
+    # the model card beside it: the figures of this export, and a reproduce line
+    card = (tmp_path / "models" / "m.md").read_text()
+    parity = metadata(out)["parity"]["fp32"]
+    assert f"| fp32 | {parity['pi_logits']:.2e} | {parity['mu']:.2e}" in card
+    assert "608,079 parameters" in card and "dancer export" in card and f"{out.stat().st_size / 1e6:.2f} MB" in card
 
 
 def test_residual_head_exports_with_parity_and_mu_follows_the_input_pose(tmp_path):

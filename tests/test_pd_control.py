@@ -72,6 +72,13 @@ def driver_patch(pose_port: int) -> str:
 
 def osc_status(sock, port, timeout_s=0.5):
     """/dancer/status built and parsed by python-osc, sent from `sock` (replies come to the sender)."""
+    # a reply to an earlier query that timed out (a loaded machine) must not pass for this one's
+    sock.setblocking(False)
+    while True:
+        try:
+            sock.recv(65536)
+        except BlockingIOError:
+            break
     sock.settimeout(timeout_s)
     sock.sendto(OscMessageBuilder("/dancer/status").build().dgram, ("127.0.0.1", port))
     end = time.monotonic() + timeout_s

@@ -1,0 +1,117 @@
+"""The model card `dancer export` writes next to each model (models/NAME.md).
+
+What a performer or researcher needs before trusting a model file: what it was trained on, its
+size, how well it fitted, how exactly the ONNX graph matches PyTorch, and the commands that
+reproduce it. Everything comes from the checkpoint, the run folder and the export report.
+"""
+
+from __future__ import annotations
+
+import csv
+import shlex
+from pathlib import Path
+
+# train.py arguments that are not worth repeating on the reproduce line
+_SKIP_ARGS = {"data", "out", "resume", "device", "threads"}
+
+
+def _train_command(args: dict, data: str, run_dir: str) -> str:
+    parts = ["dancer", "train", "--data", data, "--out", run_dir]
+    for key, value in sorted(args.items()):
+        if key in _SKIP_ARGS or value is None or value is False:
+            continue
+        flag = "--" + key.replace("_", "-")
+        parts += [flag] if value is True else [flag, str(value)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def _metrics_rows(run_dir: Path) -> list[dict]:
+    path = run_dir / "metrics.csv"
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _fmt(value, digits: int = 3) -> str:
+    try:
+        return f"{float(value):.{digits}f}"
+    except (TypeError, ValueError):
+        return "–"
+
+
+def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_parameters: int) -> str:
+    """The card as Markdown. report: export_checkpoint's return value."""
+    out = Path(report["path"])
+    cfg = checkpoint["config"]
+    dataset = checkpoint.get("dataset") or {}
+    splits = dataset.get("splits") or {}
+    run_dir = Path(checkpoint_path).parent if checkpoint_path else None
+    rows = _metrics_rows(run_dir) if run_dir else []
+    parity = report["parity"]
+    args = dict(checkpoint.get("args") or {})
+    data_dir = "data/synth" if str(dataset.get("id", "")).startswith("synth") else "DATASET_DIR"
+    run_name = f"runs/{out.stem}"
+
+    lines = [
+        f"# Model card: `{out.name}`",
+        "",
+        f"- **Architecture:** LSTM-MDN, preset `{cfg.get('preset')}`, LSTM layers {list(cfg['hidden'])}, "
+        f"K = {cfg['mixtures']} diagonal Gaussian components over the 66-value pose, "
+        f"{'mean relative to the input pose' if cfg.get('residual') else 'absolute mean'}; "
+        f"{n_parameters:,} parameters.",
+        f"- **File:** {report['bytes'] / 1e6:.2f} MB, quantisation `{report['quantization']}`, opset "
+        f"{report.get('opset', 17)}; inputs `frame` (66 + 3) and the LSTM states, contract names.",
+        f"- **Trained on:** `{dataset.get('id', 'unknown')}` "
+        f"({', '.join(f'{len(v) if isinstance(v, list) else v} {k}' for k, v in splits.items())} recordings), "
+        f"features {checkpoint.get('features')}, {checkpoint.get('fps')} fps.",
+        f"- **Training:** {checkpoint.get('epoch')} epochs, best validation NLL "
+        f"{_fmt(checkpoint.get('best_val_nll'), 2)} nats/frame (normalised pose units, summed over 66 values).",
+        f"- **Prime:** {len((checkpoint.get('prime') or {}).get('poses') or [])} frames of "
+        f"`{(checkpoint.get('prime') or {}).get('source')}` (held out), stored in the model's metadata.",
+        "",
+        "## Parity (ONNX against PyTorch)",
+        "",
+        f"A {parity['steps']}-step rollout from the zero state, states fed back, inputs from the prime:",
+        "",
+        "| | pi_logits | mu | sigma | state (relative) | bound |",
+        "|---|---|---|---|---|---|",
+        f"| fp32 | {parity['fp32']['pi_logits']:.2e} | {parity['fp32']['mu']:.2e} | {parity['fp32']['sigma']:.2e} "
+        f"| {parity['fp32']['state']:.2e} | {parity['fp32_bound']:.0e} |",
+    ]
+    if "int8" in parity:
+        q = parity["int8"]
+        lines.append(f"| int8 | {q['pi_logits']:.2e} | {q['mu']:.2e} | {q['sigma']:.2e} | {q['state']:.2e} "
+                     f"| mu {parity['int8_mu_bound']:.0e} |")
+        lines += ["", f"int8 sampled motion: mean joint speed {parity['speed_int8_m_s']:.3f} m/s against fp32 "
+                      f"{parity['speed_fp32_m_s']:.3f} m/s ({100 * parity['speed_rel_diff']:.1f} %, bound "
+                      f"{100 * parity['speed_rel_bound']:.0f} %)."]
+    if rows:
+        lines += ["", "## Learning curve", "",
+                  "| epoch | train NLL | val NLL | val NLL, shuffled audio | seconds |", "|---|---|---|---|---|"]
+        lines += [f"| {r['epoch']} | {_fmt(r.get('train_nll'), 2)} | {_fmt(r.get('val_nll'), 2)} | "
+                  f"{_fmt(r.get('val_nll_shuffled_audio'), 2)} | {_fmt(r.get('seconds'), 0)} |" for r in rows]
+        lines += ["", "A shuffled-audio NLL equal to the val NLL means the model's next-pose prediction does not "
+                      "use the audio (docs: ../shared/docs/making-audio-matter.md)."]
+    lines += [
+        "",
+        "## Reproduce",
+        "",
+        "```",
+        f"dancer synth-data --out {data_dir}" if data_dir == "data/synth" else "# your dataset folder",
+        _train_command(args, data_dir, run_name),
+        f"dancer export {run_name}/best.pt --out {out.as_posix()}" + (" --int8" if "int8" in parity else ""),
+        "```",
+        "",
+        "Training on CPU is deterministic for a seed at one thread; with more threads the numbers differ in the "
+        "last digits.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_parameters: int) -> Path:
+    """Write models/NAME.md next to models/NAME.onnx; returns its path."""
+    path = Path(report["path"]).with_suffix(".md")
+    path.write_text(model_card(checkpoint, checkpoint_path, report, n_parameters))
+    return path
