@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.signal
 from numba import njit
 
 from engine.resample import Resampler
@@ -87,11 +86,35 @@ def matlab_hamming(length: int) -> np.ndarray:
     return 0.54 - 0.46 * np.cos(2.0 * np.pi * n / (length - 1))
 
 
-def band_sos(band_hz: tuple[float, float], fs: int = SAMPLE_RATE) -> np.ndarray:
-    """ellip(2, 3 dB, 40 dB) band-pass in SOS form (mirfilterbank 'Manual'): (2, 6) float64."""
+# scipy.signal.ellip(2, 3, 40, band, btype="bandpass", fs=44100, output="sos") for the two bands,
+# stored: importing scipy.signal costs ~1-2 s of `dancer run` start-up, and fixed coefficients keep
+# training and live features identical whatever scipy version designs them (tests compare the two).
+BAND_SOS_44K: dict[tuple[float, float], tuple[tuple[float, ...], ...]] = {
+    (50.0, 100.0): (
+        (0.009983562729804578, -0.019939508782856816, 0.00998356272980458, 1.0, -1.996936428786873, 0.99711205062495),
+        (1.0, -1.9999962783392742, 1.0, 1.0, -1.9982738294247824, 0.998332352842127),
+    ),
+    (3200.0, 6400.0): (
+        (0.03137463505386738, 0.035486409751242565, 0.03137463505386739, 1.0, -1.2092069774683243, 0.8375715161341362),
+        (1.0, -1.985683872737089, 0.9999999999999999, 1.0, -1.671307756695407, 0.895119637869632),
+    ),
+}
+
+
+def design_band_sos(band_hz: tuple[float, float], fs: int = SAMPLE_RATE) -> np.ndarray:
+    """ellip(2, 3 dB, 40 dB) band-pass in SOS form (mirfilterbank 'Manual'), designed by scipy: (2, 6)."""
+    import scipy.signal
     return scipy.signal.ellip(
         FILTER_ORDER, FILTER_RIPPLE_DB, FILTER_STOP_DB, list(band_hz), btype="bandpass", fs=fs, output="sos"
     ).astype(np.float64)
+
+
+def band_sos(band_hz: tuple[float, float], fs: int = SAMPLE_RATE) -> np.ndarray:
+    """The band-pass the features use, (2, 6) float64: stored for the project's bands at 44.1 kHz."""
+    key = (float(band_hz[0]), float(band_hz[1]))
+    if fs == SAMPLE_RATE and key in BAND_SOS_44K:
+        return np.array(BAND_SOS_44K[key], dtype=np.float64)
+    return design_band_sos(band_hz, fs)
 
 
 def resonance_curve() -> np.ndarray:

@@ -130,3 +130,11 @@ def test_whole_pipeline_matches_a_numpy_reimplementation():
     np.testing.assert_allclose(got[:, 0], want[:, 0], rtol=1e-9, atol=1e-12)
     # the cumulative-sum window mean loses a few digits against the ring's direct sum
     np.testing.assert_allclose(got[:, 1:], want[:, 1:], rtol=1e-9, atol=1e-9 * want[:, 1:].max())
+
+
+def test_stored_band_filters_are_scipys_ellip_design():
+    """The engine ships the two SOS filters as constants (no scipy import at start-up); they must be
+    scipy's ellip(2, 3, 40) band-pass designs at 44.1 kHz, to float64 round-off."""
+    for band in F.FLUX_BANDS_HZ:
+        np.testing.assert_allclose(F.band_sos(band), F.design_band_sos(band), rtol=1e-12, atol=1e-15)
+    assert "scipy.signal" not in F.__dict__ and not hasattr(F, "scipy")
