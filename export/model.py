@@ -25,6 +25,15 @@ of at an arbitrary pose. At 30 Hz the next pose is within ~0.03 normalised units
 so a plain head spends most of a CPU training budget learning the identity, and a short run never
 reaches even constant-velocity extrapolation's likelihood (measured: val NLL -54 nats/frame after
 6 epochs against constant velocity's -209). The paper preset keeps the paper's absolute head.
+
+`standardise=True` (the small preset) adds fixed, training-set scales inside the network: the LSTM
+sees each input (min-max pose, normalised features) as a z-score, and the head's mean offset and
+sigma are in units of each coordinate's frame-to-frame change. The min-max pose changes by only
+~0.03 per frame, so with the default initialisation the first layer cannot resolve velocity and
+training settles on hold-last-pose (measured: error / hold error 1.00 after 300 updates on 32
+sequences; with the scales 0.84 after 200 and falling). The scales are buffers: they travel in the
+checkpoint and become constants in the ONNX graph, whose inputs and outputs stay the contract's.
+`set_scales` fills them from the training data before training.
 """
 
 from __future__ import annotations
@@ -51,6 +60,7 @@ class MDRNNConfig:
     sigma_min: float = 1e-4  # normalised pose units: floor on every component's std
     preset: str = "paper"
     residual: bool = False  # mu relative to the input pose (the first n_outputs inputs)
+    standardise: bool = False  # fixed input z-scores and output scales (buffers, see set_scales)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)  # a checkpoint stores it as a list
@@ -64,7 +74,7 @@ PRESETS: dict[str, MDRNNConfig] = {
     # passes over the synthetic dataset fits in ~20 minutes, and one ONNX step costs well under a
     # millisecond, leaving the live engine's 33 ms frame almost free. Width 256 in the first layer is
     # enough for 54 synthetic recordings: the paper's 8.5 M parameters would overfit and take hours.
-    "small": MDRNNConfig(hidden=(256, 128, 64), mixtures=3, preset="small", residual=True),
+    "small": MDRNNConfig(hidden=(256, 128, 64), mixtures=3, preset="small", residual=True, standardise=True),
 }
 
 State = list[tuple[torch.Tensor, torch.Tensor]]
@@ -81,6 +91,26 @@ class MDRNN(nn.Module):
         self.lstms = nn.ModuleList(nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(cfg.hidden)))
         k, d = cfg.mixtures, cfg.n_outputs
         self.head = nn.Linear(cfg.hidden[-1], k + 2 * k * d)
+        if cfg.standardise:
+            self.register_buffer("in_mean", torch.zeros(cfg.n_inputs))
+            self.register_buffer("in_std", torch.ones(cfg.n_inputs))
+            self.register_buffer("out_scale", torch.ones(cfg.n_outputs))
+
+    @torch.no_grad()
+    def set_scales(self, inputs, targets) -> None:
+        """inputs (N, T, n_inputs) or (T, n_inputs) model inputs, targets (..., n_outputs) next poses.
+
+        in_mean/in_std: per-input mean and std; out_scale: std of the frame-to-frame change
+        (target - input pose). Floors keep constant inputs (the root) finite.
+        """
+        if not self.cfg.standardise:
+            return
+        x = torch.as_tensor(inputs, dtype=torch.float32).reshape(-1, self.cfg.n_inputs)
+        y = torch.as_tensor(targets, dtype=torch.float32).reshape(-1, self.cfg.n_outputs)
+        self.in_mean.copy_(x.mean(0))
+        self.in_std.copy_(x.std(0).clamp_min(1e-3))
+        step = y - x[:, : self.cfg.n_outputs]
+        self.out_scale.copy_(step.std(0).clamp_min(1e-3))
 
     def zero_state(self, batch: int, device: torch.device | str | None = None) -> State:
         """[(h, c)] per layer, each (batch, H_l) zeros."""
@@ -92,15 +122,19 @@ class MDRNN(nn.Module):
         k, d = self.cfg.mixtures, self.cfg.n_outputs
         pi_logits = out[..., :k]
         mu = out[..., k:k + k * d].unflatten(-1, (k, d))
-        sigma = (F.elu(out[..., k + k * d:]) + 1.0 + self.cfg.sigma_min).unflatten(-1, (k, d))
-        return pi_logits, mu, sigma
+        spread = (F.elu(out[..., k + k * d:]) + 1.0).unflatten(-1, (k, d))
+        if self.cfg.standardise:
+            spread = spread * self.out_scale
+            if self.cfg.residual:  # the offset from the input pose, in units of the per-frame change
+                mu = mu * self.out_scale
+        return pi_logits, mu, spread + self.cfg.sigma_min
 
     def forward(self, x: torch.Tensor, state: State | None = None):
         """x (B, T, n_inputs) -> pi_logits (B, T, K), mu (B, T, K, D), sigma (B, T, K, D), state."""
         if state is None:
             state = self.zero_state(x.shape[0], x.device)
         new_state: State = []
-        h = x
+        h = (x - self.in_mean) / self.in_std if self.cfg.standardise else x
         for lstm, (h0, c0) in zip(self.lstms, state):
             h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
             new_state.append((hn.squeeze(0), cn.squeeze(0)))

@@ -440,7 +440,11 @@ def _train(args: argparse.Namespace) -> int:
     cfg = MDRNNConfig(**resume_ckpt["config"]) if resume_ckpt is not None else PRESETS[args.preset]
     if resume_ckpt is not None and cfg.preset != args.preset:
         raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
-    model = MDRNN(cfg).to(device)
+    model = MDRNN(cfg)
+    if resume_ckpt is None:  # fixed training-set scales (resume: they come with the state dict)
+        frames = [norms.frames(r.motion, r.features) for r in train]
+        model.set_scales(np.concatenate([f[:-1] for f in frames]), np.concatenate([f[1:, :66] for f in frames]))
+    model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
     epoch, step, best_val, bad_epochs = 0, 0, math.inf, 0
     if resume_ckpt is not None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -95,3 +97,23 @@ def test_a_few_adam_steps_lower_the_loss(tmp_path):
     # An untrained MDN scores about +60 nats per frame on 66 coordinates in 0..1; 30 steps must
     # give up a good part of that (sigma alone shrinking from ~1 to ~0.3 is worth 66 * ln 3 ≈ 70).
     assert losses[-1] < losses[0] - 30, losses
+
+
+def test_set_scales_starts_the_small_model_at_hold_last_pose_level():
+    """With the training-set scales the untrained residual model's error is the hold error and its
+    sigma the per-frame change, so its NLL starts near hold-last-pose's (export/model.py docstring)."""
+    torch.manual_seed(0)
+    t = torch.arange(400, dtype=torch.float32)[:, None]
+    poses = 0.5 + 0.3 * torch.sin(2 * math.pi * t / 45 + torch.arange(66) * 0.1)  # (400, 66) in 0..1
+    frames = torch.cat([poses, torch.zeros(400, 3)], 1)
+    x, y = frames[:-1][None], poses[1:][None]
+    model = MDRNN(PRESETS["small"])
+    untuned = mdn_nll(*model(x)[:3], y).item()
+    model.set_scales(x[0].numpy(), y[0].numpy())
+    step = (y - x[..., :66]).std(1)[0]
+    assert torch.allclose(model.out_scale, step, rtol=1e-5)
+    pi, mu, sigma, _ = model(x)
+    hold_nll = -torch.distributions.Normal(x[..., :66], step).log_prob(y).sum(-1).mean().item()
+    scaled = mdn_nll(pi, mu, sigma, y).item()
+    assert scaled < untuned - 100  # sigma ~ the per-frame change instead of ~1
+    assert abs(scaled - hold_nll) < 0.2 * abs(hold_nll)

@@ -164,6 +164,11 @@ def test_cli_exports_a_saved_checkpoint(tmp_path, random_checkpoint_dict):
 def test_residual_head_exports_with_parity_and_mu_follows_the_input_pose(tmp_path):
     """The small preset's head predicts mu relative to the input pose; the graph must carry that."""
     ckpt = random_checkpoint(preset="small", seed=3, residual=True)
+    # the standardising buffers (export/model.py set_scales) must become constants of the graph
+    gen = torch.Generator().manual_seed(3)
+    ckpt["model"]["in_mean"] = torch.rand(69, generator=gen)
+    ckpt["model"]["in_std"] = 0.5 + torch.rand(69, generator=gen)
+    ckpt["model"]["out_scale"] = 0.01 + 0.1 * torch.rand(66, generator=gen)
     report = export_checkpoint(ckpt, tmp_path / "res.onnx", parity_steps=100)
     assert report["parity"]["fp32_max"] <= 1e-4
     sess = ort.InferenceSession(str(tmp_path / "res.onnx"), providers=["CPUExecutionProvider"])
