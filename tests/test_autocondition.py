@@ -162,9 +162,12 @@ def test_auto_conditioned_training_learns_is_deterministic_and_resumes(tiny, tmp
         assert torch.equal(tensor, b[name]), name
     rows = _metrics(straight)
     assert [r["val_nll"] for r in rows] == [r["val_nll"] for r in _metrics(split)]
-    # It learns: on this easy data NLL falls by tens of nats in 3 epochs (measured 67 -> 26 train).
-    assert float(rows[2]["train_nll"]) < float(rows[0]["train_nll"]) - 5
-    assert float(rows[2]["val_nll"]) < float(rows[0]["val_nll"]) - 5
+    # It learns. The small model starts at hold-last-pose level (export/model.py, standardise), so
+    # the gains are nats, not tens: epochs 2 and 3 have the full GEN length (the ramp ends after
+    # epoch 1), and their train NLL falls (measured +4.0 -> -4.0); val NLL falls from epoch 1 to 3
+    # (measured -14.9 -> -16.6).
+    assert float(rows[2]["train_nll"]) < float(rows[1]["train_nll"]) - 4
+    assert float(rows[2]["val_nll"]) < float(rows[0]["val_nll"]) - 1
     # ... and it is a different training from the plain one (GEN frames really change the updates).
     assert _train(tiny, plain, "--epochs", "3") == 0
     assert any(not torch.equal(t, _weights(plain)[n]) for n, t in a.items())
