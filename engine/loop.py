@@ -19,8 +19,8 @@ loops) with the live features, and emits the prediction; `generate` feeds back i
 pose. At start-up the model is run through the whole prime quietly (follow), and the state right
 after it is kept as a snapshot: `/dancer/reset` and any bad output restore it.
 
-Bad output (NaN/Inf, or a pose more than `OUT_OF_RANGE_FRACTION` of the training range beyond
-pose_min/pose_max) restores the snapshot (of that dancer only) and repeats its last good pose;
+Bad output (NaN/Inf, or a pose beyond `engine.normalise.range_margin_m` outside
+pose_min/pose_max: half the span, at least 20 cm) restores the snapshot (of that dancer only) and repeats its last good pose;
 NaN never goes out. Bad audio (NaN/Inf, huge values, any channel count) is cleaned and mixed
 down by the feature stream; a block it cannot take is skipped; none stops the stream.
 
@@ -40,9 +40,9 @@ import time
 import numpy as np
 
 from engine.clock import FrameClock
+from engine.normalise import MIN_SPAN_M, range_margin_m
 
 FPS = 30
-OUT_OF_RANGE_FRACTION = 0.5  # normalised pose outside [-0.5, 1.5] counts as diverged
 REPORT_S = 0.5  # seconds between status callbacks
 TIMING_FRAMES = 4096  # emission / compute times kept for the status and the bench
 PARTS = ("features", "step", "sample", "osc")  # rows of Engine.part_ms
@@ -116,8 +116,14 @@ class Engine:
 
     def __init__(self, model, sampler, source=None, sender=None, encoder=None, control=None,
                  mode: str = "generate", temperature: float = 1.0, sigma_temperature: float = 1.0,
-                 prime=None, recorder=None, dancers: int = 1, prewarm_ms: float = 0.0):
+                 prime=None, recorder=None, dancers: int = 1, prewarm_ms: float = 0.0,
+                 bone_lock: bool = True):
         from engine import features
+        # every sampled pose goes back onto the model's skeleton (DancerModel.project), or a free
+        # run's limbs drift off the body within a minute
+        self.bone_lock = bool(bone_lock)
+        span = np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
+        self._margin_units = range_margin_m(model.pose_min, model.pose_max) / span  # (66,)
         if mode not in ("follow", "generate"):
             raise ValueError(f"mode {mode!r}")
         if int(dancers) < 1:
@@ -193,6 +199,9 @@ class Engine:
             frame = self.model.encode(self.prime_poses[idx], self.prime_features[idx])
             pi, mu, sigma = self.model.step(frame)
         units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
+        if self.bone_lock:
+            finite = np.isfinite(units).all(axis=1)
+            units[finite] = self.model.project(units[finite])
         good = self._good_rows(units)
         poses[good] = self.model.decode(units)[good]
         self._snapshot = (self.model.state, poses.copy())
@@ -229,9 +238,11 @@ class Engine:
     # ----- one frame --------------------------------------------------------------------------
 
     def _good_rows(self, units: np.ndarray) -> np.ndarray:
-        """units (B, 66) -> (B,) bool: finite, no bad sampler input, within 50 % of the range outside it."""
+        """units (B, 66) -> (B,) bool: finite, no bad sampler input, within the divergence margin
+        (engine.normalise.range_margin_m) of the training range."""
+        margin = self._margin_units
         return (~self.sampler.last_bad & np.isfinite(units).all(axis=1)
-                & (units.min(axis=1) >= -OUT_OF_RANGE_FRACTION) & (units.max(axis=1) <= 1.0 + OUT_OF_RANGE_FRACTION))
+                & (units >= -margin).all(axis=1) & (units <= 1.0 + margin).all(axis=1))
 
     def _restore(self, bad: np.ndarray) -> None:
         """Put the snapshot state back for the dancers flagged in bad (B,) bool."""
@@ -257,6 +268,9 @@ class Engine:
         pi, mu, sigma = self.model.step(frame)
         self._marks[0] = time.perf_counter()
         units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
+        if self.bone_lock:
+            finite = np.isfinite(units).all(axis=1)
+            units[finite] = self.model.project(units[finite])
         good = self._good_rows(units)
         if good.all():
             self.last_poses = self.model.decode(units)

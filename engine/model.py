@@ -18,6 +18,7 @@ import os
 import numpy as np
 
 from engine.errors import UsageError
+from engine.skeleton import REST_POSE_M, joint_bone_lengths, project_to_bones
 from engine.normalise import apply_feature_norm, check_feature_norm, pose_to_unit, unit_to_pose
 
 POSE_DIM = 66  # 22 joints x (x, y, z)
@@ -139,6 +140,9 @@ class DancerModel:
             if feats is not None and feats.shape != (len(poses), self.n_features):
                 raise self._fail(f"metadata prime features must be ({len(poses)}, {self.n_features}), got {feats.shape}")
             self.prime_poses, self.prime_features = poses, feats
+        # the skeleton the model dances on: its prime's bone lengths (the rest pose without a prime)
+        self.bone_lengths = joint_bone_lengths(
+            self.prime_poses.reshape(-1, 22, 3) if self.prime_poses is not None else REST_POSE_M)
 
     def _vector(self, key: str) -> np.ndarray:
         try:
@@ -182,6 +186,16 @@ class DancerModel:
     def decode(self, units: np.ndarray) -> np.ndarray:
         """units (B, 66) normalised -> (B, 66) float64 metres."""
         return unit_to_pose(units, self.pose_min, self.pose_max)
+
+    def project(self, units: np.ndarray) -> np.ndarray:
+        """units (B, 66) normalised -> (B, 66) float32 normalised, every bone back at `bone_lengths`.
+
+        What keeps free-running generation on the skeleton (engine.skeleton.project_to_bones);
+        the engine and the evaluation apply it to every sampled pose.
+        """
+        metres = self.decode(units).reshape(-1, 22, 3)
+        fixed = project_to_bones(metres, self.bone_lengths).reshape(np.shape(units))
+        return pose_to_unit(fixed, self.pose_min, self.pose_max)
 
     # ----- state and step ---------------------------------------------------------------------
 

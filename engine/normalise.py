@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 MIN_SPAN_M = 1e-3  # metres: smallest min-max span, for coordinates that never move
+OUT_OF_RANGE_FRACTION = 0.5  # of a coordinate's training span: beyond it a pose has left the range...
+OUT_OF_RANGE_MIN_M = 0.20  # ...but never less than this: the spine's coordinates span only 2-4 cm
 FLUX_EPS = 1e-4  # added before log10, the spec's floor for silent windows
 FEATURE_NAMES = ("pulse_clarity", "flux_low", "flux_high")
 
@@ -43,6 +45,16 @@ def pose_to_unit(poses: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray) 
 def unit_to_pose(units: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
     """(..., 66) normalised -> (..., 66) float64 metres."""
     return np.asarray(units, dtype=np.float64) * _span(pose_min, pose_max) + np.asarray(pose_min, np.float64)
+
+
+def range_margin_m(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
+    """How far outside [pose_min, pose_max] a coordinate may go before the pose counts as diverged.
+
+    (66,) metres: OUT_OF_RANGE_FRACTION of the span, at least OUT_OF_RANGE_MIN_M. The engine resets
+    a dancer beyond it; the evaluation's stability measure uses the same rule.
+    """
+    span = np.asarray(pose_max, np.float64) - np.asarray(pose_min, np.float64)
+    return np.maximum(OUT_OF_RANGE_FRACTION * span, OUT_OF_RANGE_MIN_M)
 
 
 def fit_feature_norm(features: np.ndarray) -> list[dict]:

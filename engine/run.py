@@ -34,12 +34,12 @@ DEFAULTS = {
     "model": None, "audio": "noise", "device": None, "osc_out": ["127.0.0.1:9000"], "osc_in": "127.0.0.1:9001",
     "allow": None, "mode": "generate", "prime": None, "temperature": 1.0, "sigma_temperature": 1.0, "seed": 0,
     "seconds": None, "record": None, "no_joints": False, "up": "z", "units": "m", "loop": False, "threads": 1,
-    "view": None, "dancers": 1, "prewarm_ms": 0.0, "primes": None, "realtime": False,
+    "view": None, "dancers": 1, "prewarm_ms": 0.0, "primes": None, "realtime": False, "no_bone_lock": False,
 }
 TYPES = {"model": str, "audio": str, "device": (str, int), "osc_out": list, "osc_in": str, "allow": str,
          "mode": str, "prime": str, "temperature": (int, float), "sigma_temperature": (int, float), "seed": int,
          "seconds": (int, float), "record": str, "no_joints": bool, "up": str, "units": str, "loop": bool,
-         "threads": int, "view": str, "dancers": int, "prewarm_ms": (int, float), "primes": str, "realtime": bool}
+         "threads": int, "view": str, "dancers": int, "prewarm_ms": (int, float), "primes": str, "realtime": bool, "no_bone_lock": bool}
 
 
 class NpyAppender:
@@ -140,6 +140,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="serve the live web viewer (default address 127.0.0.1:8030; non-loopback needs --allow)")
     a("--dancers", type=int, help="independent dancers stepped in one batched call; N > 1 sends /dancer/<i>/... "
                                   "(one bundle per dancer per frame; default 1)")
+    a("--no-bone-lock", action="store_true", default=None,
+      help="emit the model's raw samples; by default every pose is put back on the model's skeleton")
     a("--prewarm-ms", type=float, help="throwaway step this many ms before each deadline, so the weights are "
                                        "in cache (default 0: off; see `dancer bench`)")
     a("--realtime", action="store_true", default=None,
@@ -247,7 +249,7 @@ def build_engine(opts: dict, *, source=None, sender=True, control=True, recorder
                     sender=OscSender(outs) if sender else None, encoder=encoders,
                     control=port, mode=opts["mode"], temperature=opts["temperature"],
                     sigma_temperature=opts["sigma_temperature"], prime=prime, recorder=recorder,
-                    dancers=n, prewarm_ms=opts["prewarm_ms"])
+                    dancers=n, prewarm_ms=opts["prewarm_ms"], bone_lock=not opts["no_bone_lock"])
     if primes:
         engine.primes = PrimeBank(engine, primes)
     return engine

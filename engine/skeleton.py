@@ -116,3 +116,33 @@ def as_motion(array: np.ndarray) -> np.ndarray:
     if array.ndim == 3 and array.shape[1:] == (N_JOINTS, 3):
         return array
     raise ValueError(f"expected a (T, 22, 3) or (T, 66) motion, got shape {array.shape}")
+
+
+def joint_bone_lengths(poses: np.ndarray) -> np.ndarray:
+    """Mean length of the bone ending at each joint: poses (T, 22, 3) or (22, 3) -> (22,) metres, root 0."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, N_JOINTS, 3)
+    lengths = np.zeros(N_JOINTS)
+    for p, j in BONES:
+        lengths[j] = np.linalg.norm(poses[:, j] - poses[:, p], axis=-1).mean()
+    return lengths
+
+
+def project_to_bones(poses: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Give every bone its length again, keeping each bone's direction: (..., 22, 3) metres -> same.
+
+    Walks the tree from the root (kept where it is): child = new parent + unit(old child - old
+    parent) * length. A free-running next-pose model adds a little independent noise to every joint
+    each frame; without this, limbs stretch and drift away from the body over minutes. A zero-length
+    direction keeps the old offset.
+    """
+    old = np.asarray(poses, dtype=np.float64)
+    new = old.copy()
+    for j in FK_ORDER:
+        p = PARENTS[j]
+        if p < 0:
+            continue
+        offset = old[..., j, :] - old[..., p, :]
+        norm = np.linalg.norm(offset, axis=-1, keepdims=True)
+        unit = np.divide(offset, norm, out=np.zeros_like(offset), where=norm > 1e-9)
+        new[..., j, :] = new[..., p, :] + np.where(norm > 1e-9, unit * lengths[j], offset)
+    return new

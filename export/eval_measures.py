@@ -28,6 +28,8 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import argrelextrema
 
+from engine.normalise import range_margin_m
+
 FPS = 30  # frames per second of all motion here
 HEAD = (0,)  # joint indices, contract order
 HANDS = (5, 9)
@@ -43,7 +45,6 @@ LOG_2PI = float(np.log(2.0 * np.pi))
 BASELINE_MIN_STD = 1e-4  # normalised units: floor for coordinates that never move (the root)
 
 # Free-running stability: what "in range", "frozen" and "exploded" mean.
-RANGE_MARGIN = 0.5  # fraction of the training span allowed outside [pose_min, pose_max]
 EXPLODE_M = 3.0  # metres from the root: no joint of a root-centred body is this far
 FREEZE_FRACTION = 0.1  # a window slower than this fraction of the real mean speed is frozen
 EXPLODE_SPEED_FACTOR = 5.0  # a window faster than this multiple of the real mean speed explodes
@@ -287,7 +288,8 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
               fps: float = FPS, window_s: float = STABILITY_WINDOW_S) -> dict:
     """Does a long free run stay a body? motion (T, 22, 3) metres.
 
-    in range: every coordinate within the training range widened by RANGE_MARGIN of its span;
+    in range: every coordinate within the training range widened by the engine's divergence margin
+    (engine.normalise.range_margin_m: half its span, at least 20 cm);
     frozen: a window's mean joint speed below FREEZE_FRACTION of the real mean speed;
     exploded: any non-finite value, a joint beyond EXPLODE_M, or a window faster than
     EXPLODE_SPEED_FACTOR times the real mean speed.
@@ -296,7 +298,7 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
     flat = m.reshape(len(m), 66)
     finite = bool(np.isfinite(flat).all())
     lo, hi = np.asarray(pose_min, np.float64), np.asarray(pose_max, np.float64)
-    margin = RANGE_MARGIN * np.maximum(hi - lo, 1e-3)
+    margin = range_margin_m(lo, hi)
     in_range = ((flat >= lo - margin) & (flat <= hi + margin)).all(axis=1)
     safe = np.nan_to_num(m, nan=0.0, posinf=1e6, neginf=-1e6)
     win = max(int(round(window_s * fps)), 2)

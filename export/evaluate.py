@@ -167,6 +167,8 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
                 nll[:, t + 1] = em.mixture_nll(pi[:nf], mu[:nf], sigma[:nf], targets[:, t + 1])
             mean[:, t + 1] = em.mixture_mean(pi[:nf], mu[:nf])
         draw = sampler.sample(pi[sample_rows], mu[sample_rows], sigma[sample_rows], temperature, sigma_temperature)
+        finite = np.isfinite(draw).all(axis=1)
+        draw[finite] = model.project(draw[finite])  # as the engine does (Engine.bone_lock)
         follow[:, t + 1] = draw[:n_follow_samples]
         if t + 1 >= P:
             gen[:, t + 1] = draw[n_follow_samples:]

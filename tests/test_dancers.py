@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from pythonosc.osc_bundle import OscBundle
 
-from engine.loop import OUT_OF_RANGE_FRACTION, Engine, prime_offsets
+from engine.loop import Engine, prime_offsets
+from engine.normalise import MIN_SPAN_M, range_margin_m
 from engine.model import DancerModel
 from engine.sampler import MixtureSampler
 from engine.skeleton import JOINTS
@@ -32,19 +33,23 @@ def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> tuple[
 
     Its sampler stream is the sampler's stream `dancer` (a batch of dancer + 1 streams, only its
     row used: the sampler's streams do not depend on the batch size). The bad-output rule is the
-    contract's: a non-finite or out-of-range draw restores the prime snapshot and repeats the pose."""
+    contract's: a non-finite or out-of-range draw restores the prime snapshot and repeats the pose;
+    every draw is put back on the model's skeleton first (the engine's bone lock)."""
     model = DancerModel(path)
     sampler = MixtureSampler(seed=seed, batch=dancer + 1)
     poses, feats = model.prime_poses, model.prime_features
     n = len(poses)
     offset = prime_offsets(n, dancers)[dancer]
+    margin = range_margin_m(model.pose_min, model.pose_max) / np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
 
     def draw(pi, mu, sigma):
         rows = dancer + 1
         units = sampler.sample(np.repeat(pi, rows, 0), np.repeat(mu, rows, 0), np.repeat(sigma, rows, 0), 1.0, LOW_SIGMA_T)
         row = units[dancer:dancer + 1].copy()
+        if np.isfinite(row).all():
+            row = model.project(row)
         good = (not sampler.last_bad[dancer] and np.isfinite(row).all()
-                and row.min() >= -OUT_OF_RANGE_FRACTION and row.max() <= 1 + OUT_OF_RANGE_FRACTION)
+                and (row >= -margin).all() and (row <= 1 + margin).all())
         return row, good
 
     for t in range(n):

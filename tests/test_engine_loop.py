@@ -76,10 +76,12 @@ def test_nan_output_restores_prime_and_repeats_last_good_pose(model):
 
 
 def test_diverging_pose_is_never_emitted(model):
-    # sigma temperature 100 throws draws far beyond 50 % of the training range outside it
+    # sigma temperature 100 throws draws far beyond the divergence margin (half the training span,
+    # at least 20 cm), even once they are put back on the skeleton
+    from engine.normalise import range_margin_m
     eng = _engine(model, sigma_temperature=100.0)
-    span = eng.model.pose_max - eng.model.pose_min
-    lo, hi = eng.model.pose_min - 0.5 * span - 1e-6, eng.model.pose_max + 0.5 * span + 1e-6
+    margin = range_margin_m(eng.model.pose_min, eng.model.pose_max)
+    lo, hi = eng.model.pose_min - margin - 1e-6, eng.model.pose_max + margin + 1e-6
     for _ in range(20):
         pose = eng.step(np.array([0.5, 1.0, 1.0]))
         assert np.isfinite(pose).all() and (pose >= lo).all() and (pose <= hi).all()
