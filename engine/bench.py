@@ -109,6 +109,9 @@ class TorchStep:
     def decode(self, units):
         return self.inner.decode(units)
 
+    def project(self, units):
+        return self.inner.project(units)
+
     def reset(self, batch: int | None = None) -> None:
         if batch is not None:
             self.batch = int(batch)

@@ -40,10 +40,10 @@ def model(random_model_path):
 
 
 def _pose_bounds(model):
-    """The engine's divergence limit in metres: 50 % of the training range beyond it."""
-    from engine.normalise import MIN_SPAN_M
-    span = np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
-    return model.pose_min - 0.5 * span - 1e-6, model.pose_max + 0.5 * span + 1e-6
+    """The engine's divergence limit in metres: engine.normalise.range_margin_m beyond the training range."""
+    from engine.normalise import range_margin_m
+    margin = range_margin_m(model.pose_min, model.pose_max)
+    return model.pose_min - margin - 1e-6, model.pose_max + margin + 1e-6
 
 
 # ---------------------------------------------------------------------------------------------

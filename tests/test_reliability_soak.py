@@ -17,7 +17,7 @@ import threading
 import numpy as np
 import pytest
 
-from engine.normalise import MIN_SPAN_M
+from engine.normalise import range_margin_m
 
 SOAK_FRAMES = int(os.environ.get("DANCER_SOAK_FRAMES", 9000))
 RSS_GROWTH_LIMIT_KB = 8 * 1024  # after warm-up; a leak of one 264-byte pose per frame alone is 2.4 MB over 9000
@@ -112,8 +112,8 @@ def test_accelerated_soak_no_growth_no_nan_still_dancing(random_model_path, tmp_
     assert growth < RSS_GROWTH_LIMIT_KB
     assert step_ms[-1] < 2.5 * step_ms[1] + 0.5  # no slow-down (generous: the CPU is shared)
     model = engine.model
-    span = np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
-    lo, hi = model.pose_min - 0.5 * span - 1e-6, model.pose_max + 0.5 * span + 1e-6
+    margin = range_margin_m(model.pose_min, model.pose_max)  # the engine's divergence rule
+    lo, hi = model.pose_min - margin - 1e-6, model.pose_max + margin + 1e-6
     flat = np.asarray(poses[-3000:]).reshape(-1, 66)
     assert (flat >= lo).all() and (flat <= hi).all()
     # still moving: in the last 100 s, mean frame-to-frame motion at least a tenth of the first 100 s
