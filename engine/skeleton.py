@@ -14,7 +14,10 @@ ankle and the toe, as the MoCap Toolbox's 22-point reduction places it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 JOINTS: tuple[str, ...] = (
     "head", "neck", "l_shoulder", "l_elbow", "l_wrist", "l_hand",
@@ -133,16 +136,31 @@ def project_to_bones(poses: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     Walks the tree from the root (kept where it is): child = new parent + unit(old child - old
     parent) * length. A free-running next-pose model adds a little independent noise to every joint
     each frame; without this, limbs stretch and drift away from the body over minutes. A zero-length
-    direction keeps the old offset.
+    direction keeps the old offset. numba: it runs on every frame of the live engine.
     """
-    old = np.asarray(poses, dtype=np.float64)
+    old = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, N_JOINTS, 3))
     new = old.copy()
-    for j in FK_ORDER:
-        p = PARENTS[j]
-        if p < 0:
-            continue
-        offset = old[..., j, :] - old[..., p, :]
-        norm = np.linalg.norm(offset, axis=-1, keepdims=True)
-        unit = np.divide(offset, norm, out=np.zeros_like(offset), where=norm > 1e-9)
-        new[..., j, :] = new[..., p, :] + np.where(norm > 1e-9, unit * lengths[j], offset)
-    return new
+    _project_kernel(old, new, np.asarray(lengths, dtype=np.float64), _FK_ORDER_ARRAY, _PARENTS_ARRAY)
+    return new.reshape(np.shape(poses))
+
+
+_FK_ORDER_ARRAY = np.array(FK_ORDER, dtype=np.int64)
+_PARENTS_ARRAY = np.array(PARENTS, dtype=np.int64)
+
+
+@njit(cache=True)
+def _project_kernel(old, new, lengths, order, parents):
+    for b in range(old.shape[0]):
+        for jj in range(order.shape[0]):
+            j = order[jj]
+            p = parents[j]
+            if p < 0:
+                continue
+            dx = old[b, j, 0] - old[b, p, 0]
+            dy = old[b, j, 1] - old[b, p, 1]
+            dz = old[b, j, 2] - old[b, p, 2]
+            norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+            scale = lengths[j] / norm if norm > 1e-9 else 1.0
+            new[b, j, 0] = new[b, p, 0] + dx * scale
+            new[b, j, 1] = new[b, p, 1] + dy * scale
+            new[b, j, 2] = new[b, p, 2] + dz * scale

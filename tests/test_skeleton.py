@@ -58,3 +58,20 @@ def test_as_motion_accepts_flat_poses_and_rejects_other_shapes():
         pass
     else:
         raise AssertionError("a 21-joint array must be refused")
+
+
+def test_project_to_bones_restores_lengths_and_keeps_directions():
+    from engine.skeleton import BONES, INDEX, REST_POSE_M, joint_bone_lengths, project_to_bones
+    rng = np.random.default_rng(0)
+    lengths = joint_bone_lengths(REST_POSE_M)
+    noisy = REST_POSE_M[None] + rng.normal(0, 0.03, (5, 22, 3))
+    noisy -= noisy[:, [INDEX["root"]]]
+    fixed = project_to_bones(noisy, lengths)
+    for p, j in BONES:
+        got = np.linalg.norm(fixed[:, j] - fixed[:, p], axis=-1)
+        np.testing.assert_allclose(got, lengths[j], rtol=1e-12)
+        # the direction of each bone is the noisy pose's own
+        want_dir = (noisy[:, j] - noisy[:, p]) / np.linalg.norm(noisy[:, j] - noisy[:, p], axis=-1, keepdims=True)
+        np.testing.assert_allclose((fixed[:, j] - fixed[:, p]) / lengths[j], want_dir, atol=1e-12)
+    np.testing.assert_array_equal(fixed[:, INDEX["root"]], noisy[:, INDEX["root"]])
+    np.testing.assert_allclose(project_to_bones(REST_POSE_M, lengths), REST_POSE_M, atol=1e-12)
