@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
+import subprocess
 import sys
 from pathlib import Path
 
@@ -19,3 +21,29 @@ def free_port() -> int:
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+def stop_process(proc, timeout_s: float = 5.0) -> None:
+    """SIGTERM, then SIGKILL if it has not gone after timeout_s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout_s)
+
+
+def start_engine(model_path, *extra, env=None):
+    """`dancer run` on noise streaming to a fresh receiving socket.
+
+    -> (process, receiving socket (0.2 s timeout), control port). stderr is piped as text.
+    """
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.2)
+    ctl = free_port()
+    proc = subprocess.Popen(DANCER + ["run", "--model", str(model_path), "--audio", "noise",
+                                      "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{ctl}",
+                                      *extra], env=env or ENV, stderr=subprocess.PIPE, text=True)
+    return proc, rx, ctl

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import time
 
@@ -27,6 +26,7 @@ import pytest
 import soundfile as sf
 
 from engine import features
+from cli_helpers import stop_process  # noqa: E402
 
 JACK_RATE = 48_000
 PLAY_S = 3.0
@@ -55,12 +55,7 @@ def jack(tmp_path):
     finally:
         import sounddevice as sd
         sd._terminate()  # close PortAudio's JACK client before its server goes (else libjack aborts)
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_process(proc)
         sd._initialize()
 
 

@@ -26,7 +26,7 @@ from engine.model import DancerModel
 from engine.osc_out import FrameEncoder, OscSender
 from engine.sampler import MixtureSampler
 from engine.sources import NoiseSource
-from cli_helpers import DANCER, free_port  # noqa: E402
+from cli_helpers import DANCER, free_port, start_engine, stop_process  # noqa: E402
 from cli_helpers import ENV as BASE_ENV  # noqa: E402
 
 ENV = dict(BASE_ENV, JACK_NO_AUDIO_RESERVATION="1")
@@ -81,16 +81,6 @@ def _jackd():
     pytest.fail("jackd did not come up in 10 s")
 
 
-def _stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 @pytest.mark.peers
 @pytest.mark.skipif(shutil.which("jackd") is None, reason="jackd (jackd2) is not installed")
 def test_mic_survives_the_jack_server_dying_and_the_process_still_exits():
@@ -100,14 +90,14 @@ def test_mic_survives_the_jack_server_dying_and_the_process_still_exits():
                              cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     try:
         assert child.stdout.readline().strip() == "capturing", child.stderr.read()[-2000:]
-        _stop(server)
+        stop_process(server)
         child.stdin.write("go\n")
         child.stdin.flush()
         out_text, err = child.communicate(timeout=30)
     finally:
         if child.poll() is None:
             child.kill()
-        _stop(server)
+        stop_process(server)
     assert child.returncode == 0, err[-2000:]  # no abort, no hang at exit
     out = json.loads(out_text.strip().splitlines()[-1])
     rate = out["rate"]
@@ -210,13 +200,7 @@ def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_pat
     """A hog process pinned to the engine's CPU, plus SIGSTOP for 0.3 s (a hard starve), while the
     engine runs in a child: overruns are counted and the frames after the stall keep the 30 Hz grid
     (no catch-up burst: no two frames closer than a third of a period after the stall)."""
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(0.2)
-    ctl = free_port()
-    proc = subprocess.Popen(DANCER + ["run", "--model", str(random_model_path), "--audio", "noise",
-                                      "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{ctl}",
-                                      "--sigma-temperature", "1e-4"], env=ENV, stderr=subprocess.PIPE, text=True)
+    proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4", env=ENV)
     arrivals: list[tuple[float, int]] = []
     from engine.control import parse_packet
 

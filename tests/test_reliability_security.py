@@ -5,7 +5,6 @@ another process against a running `dancer run` (frame gaps measured by a real re
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -18,7 +17,7 @@ import pytest
 
 from engine.control import CONTROL_TABLE, DEFAULT_IN, ControlPort, parse_packet
 from engine.osc_out import encode_message
-from cli_helpers import DANCER, ENV, free_port  # noqa: E402
+from cli_helpers import DANCER, ENV, free_port, start_engine  # noqa: E402
 
 PERIOD_S = 1 / 30
 FLOOD_PPS = 5000
@@ -141,13 +140,7 @@ def _timing(arrivals):
 
 
 def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_model_path):
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.settimeout(0.2)
-    ctl = free_port()
-    proc = subprocess.Popen(DANCER + ["run", "--model", str(random_model_path), "--audio", "noise",
-                                      "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{ctl}",
-                                      "--sigma-temperature", "1e-4"], env=ENV, stderr=subprocess.PIPE, text=True)
+    proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4")
     arrivals = []
     phase = {"name": "start"}
     lock = threading.Lock()
