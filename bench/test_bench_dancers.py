@@ -13,27 +13,17 @@ Run: NUMBA_CACHE_DIR=.numba_cache .venv/bin/python -m pytest bench/test_bench_da
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 import pytest
 
 from engine.bench import run_passes
 from engine.model import DancerModel
+from timing import median_s  # noqa: E402
 
 ROUNDS = 5
 PERIOD_MS = 1000 / 30
 SECONDS = float(os.environ.get("DANCER_BENCH_SECONDS", "2"))  # per pass; 2 passes per test
-
-
-def _median_s(fn, rounds=ROUNDS):
-    fn()
-    times = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 @pytest.mark.parametrize("dancers", [1, 8, 32, 64])
@@ -41,7 +31,7 @@ def test_bench_batched_paper_step_vs_single_steps(benchmark, bench_models, dance
     _, path = bench_models("paper")
     single = DancerModel(path, threads=1)
     one = np.full((1, 69), 0.5, np.float32)
-    singles_s = _median_s(lambda: [single.step(one) for _ in range(dancers)])
+    singles_s = median_s(lambda: [single.step(one) for _ in range(dancers)], ROUNDS, warmup=1)
     batched = DancerModel(path, threads=1, batch=dancers)
     frame = np.full((dancers, 69), 0.5, np.float32)
     benchmark.pedantic(batched.step, args=(frame,), rounds=3 * ROUNDS, iterations=1, warmup_rounds=2)

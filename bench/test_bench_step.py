@@ -11,7 +11,6 @@ Run: .venv/bin/python -m pytest bench/test_bench_step.py --benchmark-only -s
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -21,6 +20,7 @@ onnx = pytest.importorskip("onnx")
 
 from engine.model import DancerModel  # noqa: E402
 from export.onnx import build_model, export_checkpoint, random_checkpoint  # noqa: E402
+from timing import median_s  # noqa: E402
 
 ROUNDS = 300
 TORCH_ROUNDS = 100
@@ -38,17 +38,6 @@ def paper(tmp_path_factory):
     export_checkpoint(ckpt, fp32, parity_steps=20)
     export_checkpoint(ckpt, int8, int8=True, parity_steps=20)
     return ckpt, fp32, int8
-
-
-def median_s(fn, rounds, warmup=10):
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def weight_bytes(path):
