@@ -264,7 +264,8 @@ def status_fields(engine) -> str:
     return (f"frame={engine.frame} fps={engine.fps():.1f} step_ms={step.mean():.2f} step_ms_max={step.max():.2f} "
             f"pulse={f[0]:.3f} flux_low={f[1]:.3g} flux_high={f[2]:.3g} overruns={engine.clock.overruns} "
             f"mode={engine.mode} paused={int(engine.paused)} resets={stats['resets']} "
-            f"audio_overflows={src.get('overflows', 0)} send_refused={engine.sender.stats['refused'] if engine.sender else 0}")
+            f"audio_overflows={src.get('overflows', 0)} audio_lost={src.get('lost', 0)} "
+            f"audio_reopens={src.get('reopens', 0)} send_refused={engine.sender.stats['refused'] if engine.sender else 0}")
 
 
 class Reporter:
@@ -272,8 +273,15 @@ class Reporter:
         self.stream = stream
         self.tty = stream.isatty()
         self.last_log = 0.0
+        self.audio = (0, 0)  # the source's (lost, reopens) counts last seen
 
     def __call__(self, engine) -> None:
+        src = getattr(engine.source, "stats", {})
+        audio = (src.get("lost", 0), src.get("reopens", 0))
+        if audio != self.audio:
+            # the operator should see the microphone go and come back, not only in the counters
+            self.log("audio_lost" if audio[0] > self.audio[0] else "audio_back", engine)
+            self.audio = audio
         if self.tty:
             self.stream.write("\r" + status_fields(engine) + "\x1b[K")
             self.stream.flush()

@@ -11,26 +11,37 @@ One small interface:
     src.sample_rate, src.channels
     src.stats                      dict: overflows, errors, reopens, ...
 
-The microphone callback runs on PortAudio's thread and only copies into a single-producer /
-single-consumer ring (numpy array + write/read counters; each counter has one writer, so no
-lock is needed). A lost device is replaced by silence and reopened with backoff.
+The microphone is captured in a child process (engine/capture.py); one reader thread copies its
+blocks into a single-producer / single-consumer ring (numpy array + write/read counters; each
+counter has one writer, so no lock is needed). A lost device is replaced by silence and a new
+child is started with backoff until the device is back.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import select
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 
 import numpy as np
 
+from engine.capture import FLAG_OVERFLOW, HEADER
 from engine.errors import UsageError
 
 RING_S = 4.0  # seconds of audio the mic ring holds
 NOISE_LEVEL = 0.1  # RMS of the `noise` source, full scale 1
-REOPEN_BACKOFF_S = (0.25, 0.5, 1.0, 2.0, 4.0)
-# No callback for this long means the device is gone: when a JACK server dies, PortAudio neither
+REOPEN_BACKOFF_S = (0.25, 0.5, 1.0, 2.0, 2.0)
+# No audio for this long means the device is gone: when a JACK server dies, PortAudio neither
 # calls finished_callback nor clears `active`; the callbacks just stop.
 DEVICE_STALL_S = 0.5
+CHILD_OPEN_TIMEOUT_S = 10.0  # importing sounddevice and opening the device, on a loaded machine
+CHILD_CLOSE_S = 1.0  # a clean stop: the child closes its stream and exits within this
+PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAX_READ_S = 1.0  # never hand more than this much audio to one tick (after a stall)
 
 
@@ -164,141 +175,214 @@ class OscFeatureSource(Source):
         return np.zeros((0, 3)) if out is None else out
 
 
-def find_device(device, hostapi: str | None = None):
-    """--device name (substring, case-insensitive) or index -> sounddevice input device index."""
-    import sounddevice as sd
-    devices = sd.query_devices()
-    apis = sd.query_hostapis()
-    if device is None or device == "":
-        idx = sd.default.device[0]
-        if idx is None or idx < 0:
-            raise UsageError("no default input device; name one with --device")
-        return idx
-    if isinstance(device, int) or str(device).isdigit():
-        idx = int(device)
-        if not 0 <= idx < len(devices) or devices[idx]["max_input_channels"] < 1:
-            raise UsageError(f"--device {device}: no input device with that index")
-        return idx
-    name = str(device).lower()
-    matches = [i for i, d in enumerate(devices) if d["max_input_channels"] > 0 and name in d["name"].lower()
-               and (hostapi is None or hostapi.lower() in apis[d["hostapi"]]["name"].lower())]
-    exact = [i for i in matches if devices[i]["name"].lower() == name]
-    if exact:
-        return exact[0]
-    if not matches:
-        raise UsageError(f"--device {device!r}: no input device by that name")
-    return matches[0]
-
-
 class MicSource(Source):
-    """A sounddevice InputStream at the device's native rate; the feature stream resamples."""
+    """The microphone, captured by a child process (engine/capture.py) at the device's native rate.
+
+    PortAudio lives in the child so that a dead device can always be let go of: when a JACK
+    server dies under an open stream, PortAudio in that process can neither close it (hangs) nor
+    terminate (pa_jack.c aborts). Here the child is killed, the frames go on on silence, and a new
+    child is started with backoff until the device is back. The feature stream resamples.
+    """
 
     def __init__(self, device=None, channels: int | None = None, hostapi: str | None = None,
                  blocksize: int = 0):
         super().__init__()
-        import sounddevice as sd
-        self.sd = sd
-        self.device = find_device(device, hostapi)
-        self._jack = self._on_jack()
-        info = sd.query_devices(self.device)
-        self.sample_rate = int(info["default_samplerate"])
         self.channels = int(channels or 1)  # the features are mono; more channels are mixed down
-        self.blocksize = blocksize
-        self.ring = RingBuffer(int(RING_S * self.sample_rate), self.channels)
-        self.stream = None
+        self.argv = [sys.executable, "-m", "engine.capture", "--channels", str(self.channels),
+                     "--blocksize", str(int(blocksize))]
+        if device not in (None, ""):
+            self.argv += ["--device", str(device)]
+        if hostapi:
+            self.argv += ["--hostapi", hostapi]
+        self.stats.update({"callbacks": 0, "lost": 0, "ring_overflows": 0})
+        self._lock = threading.Lock()  # guards _child/_reader swaps between reopen thread and stop()
+        self._child = None
+        self._pending = None
+        self._reader = None
         self._lost = False
+        self._started = False
         self._stopping = False
         self._reopen_thread = None
         self._last_t = None
-        self._last_callback = 0.0
+        self._last_data = 0.0
         self._stop_event = threading.Event()  # wakes the reopen thread's backoff sleep at stop()
-        self.stats.update({"callbacks": 0, "lost": 0, "ring_overflows": 0})
-
-    def _callback(self, indata, frames, time_info, status) -> None:
-        # PortAudio's thread: copy and count, nothing else.
-        if status.input_overflow:
-            self.stats["overflows"] += 1
-        self.ring.push(indata)
-        self.stats["callbacks"] += 1
-        self._last_callback = time.monotonic()
-
-    def _finished(self) -> None:
-        if not self._stopping:
-            self._lost = True
-            self.stats["lost"] += 1
-
-    def _open(self) -> None:
-        self.stream = self.sd.InputStream(device=self.device, channels=self.channels, samplerate=self.sample_rate,
-                                          dtype="float32", blocksize=self.blocksize, callback=self._callback,
-                                          finished_callback=self._finished)
-        self._last_callback = time.monotonic()  # the first callback may take ~50 ms
-        self.stream.start()
-
-    def start(self) -> None:
         try:
-            self._open()
-        except Exception as exc:  # PortAudioError and friends
-            raise UsageError(f"--device: cannot open input {self.device}: {exc}") from None
+            header = self._spawn(rate=0)
+        except OSError as exc:
+            raise UsageError(f"--device: cannot open input: {exc}") from None
+        self.sample_rate = int(header["rate"])
+        self.device_name = header.get("device", "")
+        self.ring = RingBuffer(int(RING_S * self.sample_rate), self.channels)
+        self._start_reader()
 
-    def _on_jack(self) -> bool:
+    # -- the child -----------------------------------------------------------------------------
+
+    def _spawn(self, rate: int) -> dict:
+        """Start a capture child; -> its header. UsageError with the child's reason if it failed."""
+        argv = self.argv + ["--rate", str(rate)]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [PACKAGE_ROOT, os.environ.get("PYTHONPATH")])))
+        err = tempfile.TemporaryFile()
+        child = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=env)
+        with self._lock:
+            self._pending = child  # stop() kills a child still opening
+        line = _read_line(child.stdout.fileno(), CHILD_OPEN_TIMEOUT_S)
+        header = None
         try:
-            return "jack" in self.sd.query_hostapis(self.sd.query_devices(self.device)["hostapi"])["name"].lower()
-        except Exception:
-            return False
+            header = json.loads(line) if line else None
+        except ValueError:
+            pass
+        if not isinstance(header, dict) or "rate" not in header:
+            _kill(child)
+            reason = header.get("error") if isinstance(header, dict) else None
+            if reason is None:
+                err.seek(0)
+                tail = err.read().decode(errors="replace").strip().splitlines()
+                reason = tail[-1] if tail else f"the capture process gave no answer in {CHILD_OPEN_TIMEOUT_S:g} s"
+            err.close()
+            raise UsageError(f"--device: cannot open input: {reason}")
+        err.close()
+        with self._lock:
+            self._pending = None
+            self._child = child
+        return header
+
+    def _start_reader(self) -> None:
+        self._last_data = time.monotonic()  # the first block may take ~50 ms
+        self._reader = threading.Thread(target=self._read_loop, args=(self._child,), daemon=True)
+        self._reader.start()
+
+    def _read_loop(self, child) -> None:
+        # the only producer of self.ring while it runs (the reopen thread joins it first)
+        fd = child.stdout.fileno()
+        frame_bytes = 4 * self.channels
+        while True:
+            head = _read_exact(fd, HEADER.size)
+            if head is None:
+                return  # the child ended or was killed
+            frames, flags = HEADER.unpack(head)
+            data = _read_exact(fd, frames * frame_bytes)
+            if data is None:
+                return
+            self.ring.push(np.frombuffer(data, np.float32).reshape(frames, self.channels))
+            if flags & FLAG_OVERFLOW:
+                self.stats["overflows"] += 1
+            self.stats["callbacks"] += 1
+            self._last_data = time.monotonic()
+
+    def _drop_child(self) -> None:
+        with self._lock:
+            child, self._child = self._child, None
+        if child is not None:
+            _kill(child)
+        if self._reader is not None:
+            self._reader.join(timeout=1.0)  # EOF follows the kill at once
 
     def _reopen_loop(self) -> None:
-        if self._jack:
-            # After its server dies, PortAudio's JACK client can neither be closed (Pa_CloseStream
-            # hangs) nor terminated (pa_jack.c asserts, aborting the process): both seen in
-            # tests/test_reliability_faults.py. So the dead stream is left alone, the frames go on
-            # on silence, and sounddevice's exit handler (Pa_Terminate) is unregistered so the
-            # process still exits; recovery is a restart by the supervisor (docs/security.md).
-            import atexit
-            atexit.unregister(self.sd._exit_handler)
-            self.stats["unrecoverable"] = 1
-            return
-        for attempt in range(10_000):
+        self._drop_child()
+        for attempt in range(1_000_000):
             if self._stop_event.wait(REOPEN_BACKOFF_S[min(attempt, len(REOPEN_BACKOFF_S) - 1)]):
                 return
             try:
-                if self.stream is not None:
-                    self.stream.close(ignore_errors=True)
-                self._open()
-                self.stats["reopens"] += 1
-                self._lost = False
-                return
-            except Exception:
+                self._spawn(rate=self.sample_rate)  # the feature stream is built for this rate
+            except UsageError as exc:
                 self.stats["errors"] += 1
+                self.stats["last_error"] = str(exc)
+                continue
+            if self._stopping:
+                self._drop_child()
+                return
+            self._start_reader()
+            self.stats["reopens"] += 1
+            self._lost = False
+            return
+
+    # -- the Source interface --------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._started = True
+        self._last_data = time.monotonic()
+        self._overflows_before = self.ring.overflows
+        self.ring.pull()  # what arrived while the engine was being built is not live audio
 
     def read_new(self, t_s: float) -> np.ndarray:
         last, self._last_t = self._last_t, t_s
-        if (not self._lost and self.stream is not None and not self._stopping
-                and time.monotonic() - self._last_callback > DEVICE_STALL_S):
-            self._lost = True  # callbacks stopped (device unplugged, server gone)
+        if (not self._lost and self._started and not self._stopping
+                and time.monotonic() - self._last_data > DEVICE_STALL_S):
+            self._lost = True  # no audio for a while: device unplugged, server gone, child died
             self.stats["lost"] += 1
+            self._reopen_thread = threading.Thread(target=self._reopen_loop, daemon=True)
+            self._reopen_thread.start()
         if self._lost:
-            if self._reopen_thread is None or not (self._reopen_thread.is_alive() or self._jack):
-                self._reopen_thread = threading.Thread(target=self._reopen_loop, daemon=True)
-                self._reopen_thread.start()
             n = 0 if last is None else int(max(0.0, t_s - last) * self.sample_rate)
             self.ring.pull()  # discard whatever arrived half-way
             return np.zeros((min(n, int(MAX_READ_S * self.sample_rate)), self.channels), np.float32)
-        self.stats["ring_overflows"] = self.ring.overflows  # the engine fell > RING_S behind
+        self.stats["ring_overflows"] = self.ring.overflows - self._overflows_before  # engine > RING_S behind
         return self.ring.pull()
 
     def stop(self) -> None:
         self._stopping = True
         self._stop_event.set()
+        with self._lock:
+            pending = self._pending
+        if pending is not None:
+            _kill(pending)
         if self._reopen_thread is not None:
-            self._reopen_thread.join(timeout=1.0)  # at most one open in progress
-        if self.stream is not None:
-            if self._lost and self._jack:
-                return  # a dead JACK client: closing it hangs (see _reopen_loop)
+            self._reopen_thread.join(timeout=2.0)
+        with self._lock:
+            child, self._child = self._child, None
+        if child is not None:
             try:
-                self.stream.stop()
-                self.stream.close()
-            except Exception:
+                child.stdin.close()  # the child closes its stream and exits
+                child.wait(CHILD_CLOSE_S)
+            except (OSError, subprocess.TimeoutExpired):
                 pass
+            _kill(child)
+        if self._reader is not None:
+            self._reader.join(timeout=1.0)
+
+
+def _kill(child) -> None:
+    if child.poll() is None:
+        child.kill()
+    try:
+        child.wait(1.0)
+    except subprocess.TimeoutExpired:
+        pass
+    for f in (child.stdin, child.stdout):
+        try:
+            f.close()
+        except OSError:
+            pass
+
+
+def _read_exact(fd: int, n: int):
+    """n bytes from a blocking pipe; None at end of file."""
+    parts, left = [], n
+    while left:
+        try:
+            chunk = os.read(fd, left)
+        except OSError:
+            return None
+        if not chunk:
+            return None
+        parts.append(chunk)
+        left -= len(chunk)
+    return b"".join(parts)
+
+
+def _read_line(fd: int, timeout_s: float) -> bytes:
+    """One line from a pipe, byte by byte (the binary stream follows it), or b"" on timeout/EOF."""
+    deadline = time.monotonic() + timeout_s
+    line = bytearray()
+    while not line.endswith(b"\n"):
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([fd], [], [], left)[0]:
+            return b""
+        chunk = os.read(fd, 1)
+        if not chunk:
+            return b""
+        line += chunk
+    return bytes(line)
 
 
 def make_source(spec: str, device=None, loop: bool = False, seed: int = 0) -> Source:

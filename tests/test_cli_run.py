@@ -156,6 +156,7 @@ def test_run_on_noise_from_a_toml_config_with_y_up_and_no_joints(random_model_pa
     (["--temperature", "0"], "temperature"),
     (["--config", "__cfg__"], "unknown key 'colour'"),
     (["--prime", "__bad_prime__"], "prime.npy"),
+    (["--audio", "mic", "--device", "no-such-microphone"], "no-such-microphone"),  # said by the capture child
 ])
 def test_bad_input_exits_2_with_one_line(random_model_path, tmp_path, argv, needle):
     bad_model = tmp_path / "bad.onnx"

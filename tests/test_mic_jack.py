@@ -48,15 +48,11 @@ def jack(tmp_path):
             time.sleep(0.1)
         else:
             pytest.fail("jackd did not come up in 5 s")
-        import sounddevice as sd
-        sd._terminate()  # PortAudio lists the JACK host API only if the server runs at initialisation
-        sd._initialize()
+        # PortAudio lives in MicSource's capture child (engine/capture.py), started after the
+        # server, so it lists the JACK host API; this process never opens a JACK client
         yield proc
     finally:
-        import sounddevice as sd
-        sd._terminate()  # close PortAudio's JACK client before its server goes (else libjack aborts)
         stop_process(proc)
-        sd._initialize()
 
 
 def test_mic_capture_through_jack_has_the_files_features(jack, tmp_path):

@@ -14,7 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
-import textwrap
+import threading
 import time
 
 import numpy as np
@@ -25,50 +25,23 @@ from engine.loop import Engine
 from engine.model import DancerModel
 from engine.osc_out import FrameEncoder, OscSender
 from engine.sampler import MixtureSampler
-from engine.sources import NoiseSource
+from engine.sources import DEVICE_STALL_S, NoiseSource
 from cli_helpers import DANCER, free_port, start_engine, stop_process  # noqa: E402
 from cli_helpers import ENV as BASE_ENV  # noqa: E402
 
 ENV = dict(BASE_ENV, JACK_NO_AUDIO_RESERVATION="1")
 PERIOD_S = 1 / 30
+PLAY_S = 6.0
 
 
 # ---------------------------------------------------------------------------------------------
 # The audio server disappears and comes back
 
-# What was found (engine/sources.py, MicSource): when jackd stops under an open client, PortAudio
-# neither calls finished_callback nor clears `active` reliably: the callbacks just stop. Closing
-# that stream then hangs in Pa_CloseStream, and Pa_Terminate asserts in pa_jack.c (aborting the
-# process), so an in-process reopen is impossible. The MicSource's watchdog (no callback for
-# DEVICE_STALL_S) marks the device lost, hands out silence so the frames go on, never touches the
-# dead stream again, and the process still exits cleanly; recovery is the supervisor's restart.
-# The capture runs in a child so that a hang or abort fails the test instead of killing pytest;
-# the test owns jackd, so no server outlives it.
-JACK_CHILD = textwrap.dedent("""
-    import json, sys, time
-    import sounddevice as sd
-    from engine.sources import MicSource
-    mic = MicSource("system", hostapi="JACK")
-    mic.start()
-    def run(seconds, t0):
-        n, k = 0, 0
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            time.sleep(1 / 30)
-            k += 1
-            n += len(mic.read_new(t0 + k / 30))
-        return n
-    out = {"rate": mic.sample_rate, "before": run(1.0, 0.0)}
-    print("capturing", flush=True)
-    sys.stdin.readline()  # the parent stopped the server
-    out["down"] = run(1.5, 10.0)
-    out.update(lost=mic.stats["lost"], unrecoverable=mic.stats.get("unrecoverable", 0))
-    t = time.monotonic()
-    mic.stop()
-    out["stop_s"] = time.monotonic() - t
-    print(json.dumps(out), flush=True)
-""")
-
+# What was found: when jackd stops under an open client, PortAudio neither calls
+# finished_callback nor clears `active` reliably: the callbacks just stop; closing that stream
+# then hangs in Pa_CloseStream, and Pa_Terminate asserts in pa_jack.c (aborting the process). So
+# the capture runs in a child process (engine/capture.py) that the engine kills when no audio has
+# come for DEVICE_STALL_S, and replaces with backoff until the server is back.
 
 def _jackd():
     proc = subprocess.Popen(["jackd", "--no-realtime", "-d", "dummy", "-r", "48000", "-p", "1024"],
@@ -81,32 +54,99 @@ def _jackd():
     pytest.fail("jackd did not come up in 10 s")
 
 
+def _play_noise(tmp_path, seconds: float):
+    """aplay of loud white noise into PortAudio's JACK input port, through ALSA's jack plugin."""
+    import soundfile as sf
+    wav = tmp_path / "noise.wav"
+    if not wav.exists():
+        rng = np.random.default_rng(0)
+        sf.write(wav, 0.3 * rng.standard_normal(int(seconds * 48_000)), 48_000, subtype="PCM_16")
+        (tmp_path / "asoundrc").write_text('pcm.topa { type jack  playback_ports { 0 "PortAudio:in_0" } }\n')
+    env = dict(ENV, ALSA_CONFIG_PATH=f"/usr/share/alsa/alsa.conf:{tmp_path / 'asoundrc'}")
+    return subprocess.Popen(["aplay", "-q", "-D", "plug:topa", str(wav)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
 @pytest.mark.peers
-@pytest.mark.skipif(shutil.which("jackd") is None, reason="jackd (jackd2) is not installed")
-def test_mic_survives_the_jack_server_dying_and_the_process_still_exits():
+@pytest.mark.skipif(shutil.which("jackd") is None or shutil.which("aplay") is None,
+                    reason="jackd (jackd2) and aplay (alsa-utils) are needed")
+def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_path, tmp_path):
+    """`dancer run --audio mic` on a JACK dummy server: the server is stopped and started again.
+
+    Frames never stop (no gap over 2 periods); the features follow the played noise before the
+    fault, fall to silence while the server is gone, and follow the noise again after it is back,
+    in the same process; the log says audio_lost and audio_back; SIGTERM still exits 0.
+    """
+    from engine.control import parse_packet
+
     server = _jackd()
-    child = subprocess.Popen([sys.executable, "-c", JACK_CHILD], env=ENV, stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.2)
+    proc = subprocess.Popen(DANCER + ["run", "--model", str(random_model_path), "--audio", "mic",
+                                      "--device", "system", "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}",
+                                      "--osc-in", f"127.0.0.1:{free_port()}", "--no-joints"],
+                            env=ENV, stderr=subprocess.PIPE, text=True)
+    frames: list[tuple[float, float]] = []  # (arrival, flux_high), received on a thread of its own
+    done = threading.Event()
+    players = []
+
+    def receive():
+        while not done.is_set():
+            try:
+                data = rx.recv(65536)
+            except socket.timeout:
+                continue
+            msgs = {a: v for a, _, v in parse_packet(data)}
+            frames.append((time.perf_counter(), msgs["/dancer/features"][2]))
+
+    def flux_between(t0, t1):
+        return np.array([f for t, f in frames if t0 <= t < t1])
+
+    receiver = threading.Thread(target=receive, daemon=True)
+    receiver.start()
     try:
-        assert child.stdout.readline().strip() == "capturing", child.stderr.read()[-2000:]
-        stop_process(server)
-        child.stdin.write("go\n")
-        child.stdin.flush()
-        out_text, err = child.communicate(timeout=30)
+        end = time.monotonic() + 60
+        while not frames and time.monotonic() < end:
+            time.sleep(0.1)
+        assert frames, "no frames from the engine"
+        players.append(_play_noise(tmp_path, PLAY_S))
+        t_play = time.perf_counter()
+        time.sleep(PLAY_S)  # the 5 s feature window fills with noise
+        stop_process(server)  # the microphone is gone
+        t_down = time.perf_counter()
+        time.sleep(2.5)
+        server = _jackd()
+        t_up = time.perf_counter()
+        time.sleep(3.0)  # reconnects within REOPEN_BACKOFF_S
+        players.append(_play_noise(tmp_path, PLAY_S))
+        t_play2 = time.perf_counter()
+        time.sleep(2.5)
     finally:
-        if child.poll() is None:
-            child.kill()
+        for p in players:
+            p.kill()
+        stop_process(proc, 10)
         stop_process(server)
-    assert child.returncode == 0, err[-2000:]  # no abort, no hang at exit
-    out = json.loads(out_text.strip().splitlines()[-1])
-    rate = out["rate"]
-    assert out["before"] > 0.5 * rate  # it was capturing before the fault
-    assert out["lost"] == 1 and out["unrecoverable"] == 1
-    # while the server is gone the source hands out the elapsed time as silence (1.5 s of it,
-    # less the DEVICE_STALL_S before the loss is noticed, during which nothing arrives)
-    assert out["down"] > 0.7 * rate
-    assert out["stop_s"] < 1.0
+        done.set()
+        receiver.join(2)
+        rx.close()
+    err = proc.stderr.read()
+    assert proc.returncode == 0, err[-2000:]
+    t = np.array([a for a, _ in frames])
+    gaps = np.diff(t[t > t_play])
+    assert gaps.max() < 2 * PERIOD_S, gaps.max()  # the stream never paused, through the fault
+    # flux_high is the mean short-frame flux over the last 5 s: noise holds it up, silence entering
+    # the window can only lower it, noise coming back raises it again
+    full = flux_between(t_play + 5.4, t_down)
+    down = flux_between(t_down + DEVICE_STALL_S + 0.3, t_up)
+    after = flux_between(t_play2 + 0.3, t_play2 + 2.5)
+    assert len(full) > 5 and len(down) > 30 and len(after) > 40
+    assert full.min() > 0
+    assert np.all(np.diff(down) <= 1e-9) and down[-1] < 0.8 * full.max()  # silence, not frozen
+    assert after[-1] > 1.3 * after[0]  # heard again, in the same process
+    assert "event=audio_lost" in err and "event=audio_back" in err, err[-2000:]
+    stop = [line for line in err.splitlines() if line.startswith("event=stop")][-1]
+    assert "audio_lost=1 " in stop and "audio_reopens=1 " in stop, stop
 
 
 # ---------------------------------------------------------------------------------------------
