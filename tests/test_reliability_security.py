@@ -5,6 +5,7 @@ another process against a running `dancer run` (frame gaps measured by a real re
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -21,7 +22,8 @@ from cli_helpers import DANCER, ENV, free_port, start_engine  # noqa: E402
 
 PERIOD_S = 1 / 30
 FLOOD_PPS = 5000
-BASE_S, FLOOD_S = 3.0, 6.0
+BASE_S = 10.0
+FLOOD_S = float(os.environ.get("DANCER_FLOOD_S", 60.0))  # the 60 s
 
 
 def test_control_port_is_loopback_by_default():
@@ -142,11 +144,21 @@ def _timing(arrivals):
 def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_model_path):
     proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4")
     arrivals = []
+    precise = {}
     phase = {"name": "start"}
     lock = threading.Lock()
     stop = threading.Event()
 
     def receive():
+        # the measuring instrument must not be what jitters: with the flooder and the engine on two
+        # cores, a normal-priority receiver thread wakes up to ~1 ms late (measured: flood p99 1.45
+        # vs base 0.59 ms; with this thread on SCHED_FIFO 0.54 vs 0.61 ms). The engine itself runs
+        # at normal priority, as `dancer run` does without --realtime.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))  # this thread only (Linux)
+            precise["rx"] = True
+        except (AttributeError, OSError):
+            precise["rx"] = False
         while not stop.is_set():
             try:
                 data = rx.recv(65536)
@@ -169,7 +181,7 @@ def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_mod
         rss0 = _rss_kb(proc.pid)
         phase["name"] = "flood"
         flood = subprocess.run([sys.executable, "-c", FLOODER, str(ctl), str(FLOOD_S), str(FLOOD_PPS)],
-                               capture_output=True, text=True, timeout=60)
+                               capture_output=True, text=True, timeout=FLOOD_S + 30)
         phase["name"] = "after"
         rss1 = _rss_kb(proc.pid)
         time.sleep(0.3)
@@ -194,10 +206,14 @@ def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_mod
     assert len(flooded) >= 30 * FLOOD_S * 0.97
     frames = [f for _, f in flooded]
     assert frames == list(range(frames[0], frames[0] + len(frames)))  # none skipped
-    # the targets (0 late, p99 within 1 ms of no flood) hold on an idle machine; on the shared
-    # 2-core CI box the flooder itself takes a core, so allow the base's own noise plus 2 ms
-    assert late_f <= late_b and max_f < 3 * PERIOD_S
-    assert p99_f < p99_b + 2.0
+    # the targets: 0 late frames, p99 deviation within 1 ms of the same run's no-flood phase
+    # (without a real-time receiver thread the receiver's own wake-ups add ~1 ms: allow 2)
+    assert late_f == 0 and max_f < 2 * PERIOD_S
+    assert p99_f < p99_b + (1.0 if precise["rx"] else 2.0), precise
+    # no drift: over the whole base + flood run the frames keep 30 Hz of this machine's clock
+    both = [(t, f) for p, t, f in arrivals if p in ("base", "flood")]
+    slope = np.polyfit([f for _, f in both], [t for t, _ in both], 1)[0]
+    assert abs(slope / PERIOD_S - 1) < 1e-4, slope  # 0.36 s per hour
     assert report["replies"] <= 20 + 20 * report["seconds"] + 5  # ERROR_REPLIES_PER_S and its bucket
     assert report["replies"] >= 20
     assert rss1 - rss0 < 4096  # memory flat under the flood

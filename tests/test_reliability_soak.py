@@ -2,8 +2,8 @@
 sender, recorder) run by Engine.run for a long stretch of frames on an accelerated clock (no
 sleeping: frame k is at clock time k/30 but comes as fast as the CPU allows).
 
-CI runs SOAK_FRAMES (5 minutes of frames); DANCER_SOAK_FRAMES=108000 runs the full hour
-(about 60-100 s on a loaded 2-core machine). Checked: RSS flat, no NaN, frame count exact, the
+CI runs the full hour, SOAK_FRAMES = 108 000 frames (93 s here; DANCER_SOAK_FRAMES=9000 for a
+quick 5-minute one). Checked: RSS flat, no NaN, frame count exact, the
 free-running dance still moving at the end and within the divergence bounds, per-frame compute
 not growing. DANCER_SOAK_REALTIME_S=600 adds a real-time soak (skipped by default).
 """
@@ -19,8 +19,8 @@ import pytest
 
 from engine.normalise import range_margin_m
 
-SOAK_FRAMES = int(os.environ.get("DANCER_SOAK_FRAMES", 9000))
-RSS_GROWTH_LIMIT_KB = 8 * 1024  # after warm-up; a leak of one 264-byte pose per frame alone is 2.4 MB over 9000
+SOAK_FRAMES = int(os.environ.get("DANCER_SOAK_FRAMES", 108_000))  # one hour at 30 Hz
+RSS_GROWTH_LIMIT_KB = 8 * 1024  # after warm-up; a leak of one 264-byte pose per frame alone is 28 MB over the hour
 
 
 def rss_kb() -> int:
