@@ -20,8 +20,13 @@ pose. At start-up the model is run through the whole prime quietly (follow), and
 after it is kept as a snapshot: `/dancer/reset` and any bad output restore it.
 
 Bad output (NaN/Inf, or a pose beyond `engine.normalise.range_margin_m` outside
-pose_min/pose_max: half the span, at least 20 cm) restores the snapshot (of that dancer only) and repeats its last good pose;
-NaN never goes out. Bad audio (NaN/Inf, huge values, any channel count) is cleaned and mixed
+pose_min/pose_max: half the span, at least 20 cm) puts that dancer (only) back at the snapshot,
+state and pose together: a restored state fed the pose it had just before diverging is not a
+state the model has seen with that pose, and diverged again on the next frame (measured on the
+default model before this rule: ~1 400 resets a minute, a frozen dancer; with it: 5-6). What goes
+out repeats the last good pose on the bad frame and cross-fades to the restarted dance over
+RESET_BLEND_FRAMES (on the skeleton with the bone lock), so a reset is a 0.3 s glide, not a jump;
+the model itself is fed its own coherent poses. NaN never goes out. Bad audio (NaN/Inf, huge values, any channel count) is cleaned and mixed
 down by the feature stream; a block it cannot take is skipped; none stops the stream.
 
 Cold cache (docs/performance-notes.md): at 30 Hz the weights fall out of the caches between
@@ -49,12 +54,50 @@ PARTS = ("features", "step", "sample", "osc")  # rows of Engine.part_ms
 POSE_DIM = 66
 REALTIME_PRIORITY = 10  # SCHED_FIFO priority for --realtime (1-99; low: above every normal task)
 PREWARM_SPIN_S = 0.0005  # busy wait before the warm-up step (time.sleep overshoots ~0.1 ms)
+RESET_BLEND_FRAMES = 9  # frames over which the emitted pose glides from the last good pose after a reset
 
 
 def silence_features() -> np.ndarray:
     """The feature vector of silence, (3,) float64: what frame 0 uses (align_to_frames)."""
     from engine import features
     return np.asarray(features.align_to_frames(np.zeros((1, 3)), 1)[0], np.float64)
+
+
+class ResetGlide:
+    """What goes out after a reset: the last good pose, then a linear glide to the model's pose.
+
+    Per dancer: `start(rows, last_out)` on the frame a row is reset; `apply(poses)` every frame
+    maps the model's poses (B, 66) metres to the emitted ones. The reset frame itself repeats the
+    last good pose exactly; RESET_BLEND_FRAMES later the row is on the model's pose again. With
+    `bone_lengths` the blended poses are put back on the skeleton (a straight blend shortens the
+    bones that turn between the two poses). Shared by the engine and `dancer evaluate`.
+    """
+
+    def __init__(self, dancers: int, bone_lengths: np.ndarray | None = None, frames: int = RESET_BLEND_FRAMES):
+        self.frames = int(frames)
+        self.bone_lengths = bone_lengths
+        self.left = np.zeros(dancers, np.int64)
+        self.origin = np.zeros((dancers, POSE_DIM))
+
+    def start(self, rows: np.ndarray, last_out: np.ndarray) -> None:
+        self.origin[rows] = last_out[rows]
+        self.left[rows] = self.frames
+
+    def apply(self, poses: np.ndarray) -> np.ndarray:
+        if not self.left.any():
+            return poses
+        out = np.array(poses, np.float64)
+        rows = self.left > 0
+        w = (self.left[rows] / self.frames)[:, None]
+        mixed = w * self.origin[rows] + (1.0 - w) * out[rows]
+        if self.bone_lengths is not None:
+            from engine.skeleton import project_to_bones
+            mixed = project_to_bones(mixed.reshape(-1, 22, 3), self.bone_lengths).reshape(-1, POSE_DIM)
+        first = w[:, 0] == 1.0
+        mixed[first] = self.origin[rows][first]  # the bad frame repeats exactly
+        out[rows] = mixed
+        self.left[rows] -= 1
+        return out
 
 
 def prime_offsets(n_frames: int, dancers: int) -> np.ndarray:
@@ -175,7 +218,7 @@ class Engine:
         self.prewarm_s = max(float(prewarm_ms), 0.0) / 1e3
         self.prewarmer = Prewarmer(model) if self.prewarm_s > 0 and hasattr(model, "session") else None
         self._snapshot = None
-        self.last_poses = np.tile(self.prime_poses[-1], (self.dancers, 1))  # (B, 66) metres
+        self._set_poses(np.tile(self.prime_poses[-1], (self.dancers, 1)))  # (B, 66) metres
         self.prime()
 
     # ----- state ------------------------------------------------------------------------------
@@ -187,7 +230,13 @@ class Engine:
 
     @last_pose.setter
     def last_pose(self, pose) -> None:
-        self.last_poses = np.array(np.broadcast_to(np.asarray(pose, np.float64), (self.dancers, 66)))
+        self._set_poses(np.array(np.broadcast_to(np.asarray(pose, np.float64), (self.dancers, 66))))
+
+    def _set_poses(self, poses: np.ndarray) -> None:
+        """(B, 66) metres: the pose emitted and the pose the model is fed next, with no glide."""
+        self.last_poses = poses  # what goes out
+        self.model_poses = poses.copy()  # what generate mode feeds back (differs while gliding)
+        self.glide = ResetGlide(self.dancers, self.model.bone_lengths if self.bone_lock else None)
 
     def prime(self) -> None:
         """Run the model through the prime quietly and keep the state after it as the snapshot."""
@@ -205,13 +254,13 @@ class Engine:
         good = self._good_rows(units)
         poses[good] = self.model.decode(units)[good]
         self._snapshot = (self.model.state, poses.copy())
-        self.last_poses = poses
+        self._set_poses(poses)
         self.follow_index = 0
 
     def reset_to_prime(self) -> None:
         state, poses = self._snapshot
         self.model.state = state
-        self.last_poses = poses.copy()
+        self._set_poses(poses.copy())
         self.follow_index = 0
         self.stats["control_resets"] += 1
 
@@ -263,7 +312,7 @@ class Engine:
             pose_in = self.prime_poses[idx]
             self.follow_index += 1
         else:
-            pose_in = self.last_poses
+            pose_in = self.model_poses
         frame = self.model.encode(pose_in, np.broadcast_to(feats, (self.dancers, len(feats))))
         pi, mu, sigma = self.model.step(frame)
         self._marks[0] = time.perf_counter()
@@ -273,15 +322,16 @@ class Engine:
             units[finite] = self.model.project(units[finite])
         good = self._good_rows(units)
         if good.all():
-            self.last_poses = self.model.decode(units)
+            self.model_poses = self.model.decode(units)
         else:
             bad = ~good
             self.stats["resets"] += int(bad.sum())
             self._restore(bad)
-            poses = self.last_poses.copy()  # the bad dancers repeat their last good pose
-            if good.any():
-                poses[good] = self.model.decode(units)[good]
-            self.last_poses = poses
+            poses = self.model.decode(units) if good.any() else self.model_poses.copy()
+            poses[bad] = self._snapshot[1][bad]  # state and pose go back together
+            self.model_poses = poses
+            self.glide.start(bad, self.last_poses)
+        self.last_poses = self.glide.apply(self.model_poses)
         self._marks[1] = time.perf_counter()
         return self.last_pose
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import UsageError
+from engine.normalise import MIN_SPAN_M, range_margin_m
 from export import eval_measures as em
 
 FPS = 30  # motion frames per second (contract)
@@ -126,8 +127,14 @@ def read_metrics(model, model_path: Path, metrics_path: str | None) -> list[dict
 
 def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prime: np.ndarray, samples: int,
             targets: np.ndarray | None, seed: int, temperature: float, sigma_temperature: float,
-            desc: str = "rollout", progress: bool = True) -> dict:
+            desc: str = "rollout", progress: bool = True, guard: bool = True) -> dict:
     """Follow and generate rows in one batch, one `model.step` per frame.
+
+    guard: the generate rows follow the live engine's bad-output rule (engine/loop.py): a draw that
+    is not finite or leaves the divergence margin puts that row's state and pose back where they
+    were right after the prime (counted in `resets`, (Ng,)), and `generate` holds what the engine
+    would emit (the ResetGlide from the last good pose), not the snapped poses it feeds back.
+    guard=False is the bare model, for the stability measure.
 
     follow_frames (Nf, T, 66+F) model inputs; each follow row's prediction is sampled `samples` times.
     gen_features (Ng, T, F) normalised features; gen_prime (Ng, P, 66) units fed before free running.
@@ -155,11 +162,19 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         follow[:, 0] = np.repeat(follow_frames[:, 0, :n_dim], samples, axis=0)
         mean[:, 0] = follow_frames[:, 0, :n_dim]
     gen[:, :P] = gen_prime[:, :T]
+    resets = np.zeros(ng, np.int64)
+    margin = range_margin_m(model.pose_min, model.pose_max) / np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
+    snapshot = None  # (state rows of the generate dancers, their first free pose) once primed
+    from engine.loop import ResetGlide
+    from engine.normalise import pose_to_unit
+    glide = ResetGlide(ng, model.bone_lengths)
+    fed = gen.copy()  # what the generate rows are fed (== gen without resets)
+    last_out = model.decode(gen[:, max(P - 1, 0)]) if ng else None  # metres, what went out last
     from tqdm import tqdm
 
     for t in tqdm(range(T - 1), desc=desc, unit="frame", disable=not progress, leave=False, mininterval=1.0):
         frame[:nf] = follow_frames[:, t]
-        frame[nf:, :n_dim] = gen[:, t]
+        frame[nf:, :n_dim] = fed[:, t]
         frame[nf:, n_dim:] = gen_features[:, t]
         pi, mu, sigma = model.step(frame)
         if nf:
@@ -171,8 +186,28 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         draw[finite] = model.project(draw[finite])  # as the engine does (Engine.bone_lock)
         follow[:, t + 1] = draw[:n_follow_samples]
         if t + 1 >= P:
-            gen[:, t + 1] = draw[n_follow_samples:]
-    return {"nll": nll, "mean": mean, "follow": follow, "generate": gen}
+            g = draw[n_follow_samples:]
+            if guard and ng:
+                bad = (sampler.last_bad[n_follow_samples:] | ~np.isfinite(g).all(axis=1)
+                       | (g < -margin).any(axis=1) | (g > 1 + margin).any(axis=1))
+                if snapshot is None:
+                    g[bad] = gen[bad, t]  # the first free pose: the prime's last where it failed
+                    snapshot = ([a[nf:].copy() for a in model.state], g.copy())
+                elif bad.any():
+                    resets += bad
+                    state = model.state
+                    for array, saved in zip(state, snapshot[0]):
+                        array[nf:][bad] = saved[bad]
+                    model.state = state
+                    g[bad] = snapshot[1][bad]
+                    glide.start(bad, last_out)
+                fed[:, t + 1] = g
+                last_out = glide.apply(model.decode(g))
+                gen[:, t + 1] = pose_to_unit(last_out, model.pose_min, model.pose_max)
+            else:
+                fed[:, t + 1] = g
+                gen[:, t + 1] = g
+    return {"nll": nll, "mean": mean, "follow": follow, "generate": gen, "resets": resets}
 
 
 # ----- measures ---------------------------------------------------------------------------------
@@ -328,6 +363,9 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
             fids = [em.fid_k([real[r, P:] for r in range(R)], [motions[mode][ci, r, s, P:] for r in range(R)])
                     for s in range(S)]
             entry["fid_k"] = em.spread(fids)
+            if mode == "generate":
+                minutes = (T - P) / FPS / 60
+                entry["resets_per_min"] = em.spread(run["resets"].reshape(C, R, S)[ci].reshape(-1) / minutes)
             if mode == "follow":
                 per_rec = [float(np.nanmean(nll[ci, r, start:])) for r in range(R)]
                 entry["nll"] = em.spread(per_rec)
@@ -396,7 +434,7 @@ def stability_run(model, recording, feats: dict, prime_units: np.ndarray, second
     prime = np.repeat(prime_units[None], len(CONDITIONS) * seeds, axis=0)
     empty = np.zeros((0, T, 66 + gen_feats.shape[2]), np.float32)
     run = rollout(model, empty, gen_feats, prime, 1, None, seed + 1, temperature, sigma_temperature,
-                  desc="stability", progress=progress)
+                  desc="stability", progress=progress, guard=False)  # the bare model: does it stay?
     out = {"seconds": seconds, "seeds": seeds, "prime_recording": recording.id, "conditions": {}}
     for ci, c in enumerate(CONDITIONS):
         runs = []
@@ -474,10 +512,15 @@ def findings(report: dict) -> list[str]:
         lines.append(f"Jitter (follow, mean jerk): own music {j_own:.1f}, white noise {j_noise:.1f} m/s^3, recordings "
                      f"{_m(ref['jerk_mps3']):.1f} (the paper saw more jitter under noise: "
                      f"{'reproduced' if j_noise > 1.05 * j_own else 'not reproduced'}).")
+    resets = {c: _m(res[c]["generate"].get("resets_per_min")) for c in CONDITIONS}
+    if resets["own"] is not None:
+        lines.append("Generate mode runs under the live engine's bad-output rule (state and pose back to the prime "
+                     "snapshot when a draw leaves the range): resets per minute " +
+                     ", ".join(f"{CONDITION_LABELS[c]} {v:.1f}" for c, v in resets.items() if v is not None) + ".")
     st = report.get("stability")
     if st:
         bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
-        lines.append(f"Free running for {st['seconds'] / 60:.1f} min: " + ("every run stayed in range, neither froze nor exploded."
+        lines.append(f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): " + ("every run stayed in range, neither froze nor exploded."
                      if not bad else f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}."))
     return lines
 
@@ -591,7 +634,7 @@ def report_markdown(report: dict) -> str:
     for kind, b in report["baselines"].items():
         lines.append(f"| {kind.replace('_', ' ')} (Gaussian fitted on train) | {_fmt(b['nll'])} | {_fmt(b['nll_m'])} | "
                      f"{_fmt(b['mean_joint_error_mm'], 1)} | – |")
-    keys = [k for k in res["own"]["follow"] if k in MEASURE_KEYS_BASE or k.startswith("r_")] + ["fid_k"]
+    keys = [k for k in res["own"]["follow"] if k in MEASURE_KEYS_BASE or k.startswith("r_")] + ["fid_k", "resets_per_min"]
     lines += ["", "## Motion measures", "", "| measure | recordings | " +
               " | ".join(f"{m} {CONDITION_LABELS[c]}" for m in MODES for c in CONDITIONS) + " |",
               "|---|---|" + "---|" * (len(MODES) * len(CONDITIONS))]

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from pythonosc.osc_bundle import OscBundle
 
-from engine.loop import Engine, prime_offsets
+from engine.loop import RESET_BLEND_FRAMES, Engine, prime_offsets
 from engine.normalise import MIN_SPAN_M, range_margin_m
 from engine.model import DancerModel
 from engine.sampler import MixtureSampler
-from engine.skeleton import JOINTS
+from engine.skeleton import JOINTS, project_to_bones
 
 LOW_SIGMA_T = 1e-4  # keeps the random model's draws inside the pose range (no resets)
 FEATS = np.array([0.5, 0.02, 0.005])
@@ -28,13 +28,15 @@ STEPS = 12
 N = 3
 
 
-def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> tuple[np.ndarray, int]:
+def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0,
+                       sigma_t: float = LOW_SIGMA_T) -> tuple[np.ndarray, int]:
     """Dancer `dancer` of `dancers` done alone at batch 1 -> (poses (STEPS, 66) metres, resets).
 
     Its sampler stream is the sampler's stream `dancer` (a batch of dancer + 1 streams, only its
     row used: the sampler's streams do not depend on the batch size). The bad-output rule is the
-    contract's: a non-finite or out-of-range draw restores the prime snapshot and repeats the pose;
-    every draw is put back on the model's skeleton first (the engine's bone lock)."""
+    engine's: a non-finite or out-of-range draw puts state and pose back at the prime snapshot, and
+    what is emitted glides there from the last good pose over RESET_BLEND_FRAMES; every draw is
+    put back on the model's skeleton first (the engine's bone lock)."""
     model = DancerModel(path)
     sampler = MixtureSampler(seed=seed, batch=dancer + 1)
     poses, feats = model.prime_poses, model.prime_features
@@ -44,7 +46,7 @@ def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> tuple[
 
     def draw(pi, mu, sigma):
         rows = dancer + 1
-        units = sampler.sample(np.repeat(pi, rows, 0), np.repeat(mu, rows, 0), np.repeat(sigma, rows, 0), 1.0, LOW_SIGMA_T)
+        units = sampler.sample(np.repeat(pi, rows, 0), np.repeat(mu, rows, 0), np.repeat(sigma, rows, 0), 1.0, sigma_t)
         row = units[dancer:dancer + 1].copy()
         if np.isfinite(row).all():
             row = model.project(row)
@@ -57,30 +59,40 @@ def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0) -> tuple[
         out = model.step(model.encode(poses[idx][None], feats[idx][None]))
     units, good = draw(*out)
     pose = model.decode(units)[0] if good else poses[-1]
-    snapshot = model.state
-    result, resets = [], 0
+    snapshot, snapshot_pose = model.state, pose.copy()
+    result, resets, emitted, glide_from, left = [], 0, pose, None, 0
     for _ in range(STEPS):
         units, good = draw(*model.step(model.encode(pose[None], FEATS[None])))
         if good:
             pose = model.decode(units)[0]
         else:
             resets += 1
-            model.state = snapshot
-        result.append(pose)
+            model.state, pose = snapshot, snapshot_pose.copy()
+            glide_from, left = emitted, RESET_BLEND_FRAMES
+        if left:
+            w = left / RESET_BLEND_FRAMES
+            emitted = glide_from if w == 1 else project_to_bones(
+                (w * glide_from + (1 - w) * pose).reshape(22, 3), model.bone_lengths).reshape(66)
+            left -= 1
+        else:
+            emitted = pose
+        result.append(emitted)
     return np.stack(result), resets
 
 
-def test_batched_step_equals_single_dancer_runs(random_model_path):
-    eng = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), dancers=N, sigma_temperature=LOW_SIGMA_T)
+@pytest.mark.parametrize("sigma_t", [LOW_SIGMA_T, 0.3], ids=["no-resets", "with-resets"])
+def test_batched_step_equals_single_dancer_runs(random_model_path, sigma_t):
+    eng = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), dancers=N, sigma_temperature=sigma_t)
     batched = np.stack([eng.step(FEATS).copy() for _ in range(STEPS)])  # (STEPS, N, 66)
     assert batched.shape == (STEPS, N, 66)
     total_resets = 0
     for i in range(N):
-        alone, resets = _single_dancer_run(random_model_path, i, N)
+        alone, resets = _single_dancer_run(random_model_path, i, N, sigma_t=sigma_t)
         total_resets += resets
         # a batched GEMM may round differently from batch 1: 1e-5 m is far below any motion
         np.testing.assert_allclose(batched[:, i], alone, atol=1e-5, rtol=0)
     assert eng.stats["resets"] == total_resets  # and each dancer reset exactly when it would alone
+    assert (total_resets == 0) == (sigma_t == LOW_SIGMA_T), total_resets
     # and they are different dancers (own prime offset, own stream)
     for i in range(N):
         for j in range(i + 1, N):

@@ -75,6 +75,48 @@ def test_nan_output_restores_prime_and_repeats_last_good_pose(model):
     assert np.isfinite(after).all() and eng.stats["resets"] == 1
 
 
+def test_a_reset_glides_from_the_last_good_pose_on_the_skeleton(model):
+    """After a bad output: the bad frame repeats the last good pose, the next RESET_BLEND_FRAMES
+    glide to the restarted dance (every bone at the model's length), and the model itself is fed
+    the snapshot pose with the snapshot state (so the restart is the start again, not a blend)."""
+    from engine.loop import RESET_BLEND_FRAMES
+    from engine.skeleton import joint_bone_lengths
+    eng = _engine(model)
+    feats = np.array([0.5, 1.0, 1.0])
+    for _ in range(5):
+        good = eng.step(feats).copy()
+    eng.model.state = [np.full_like(a, np.nan) for a in eng.model.state]
+    np.testing.assert_array_equal(eng.step(feats), good)  # the bad frame
+    np.testing.assert_array_equal(eng.model_poses[0], eng._snapshot[1][0])  # fed the snapshot pose
+    glide = []
+    for _ in range(RESET_BLEND_FRAMES + 1):
+        out = eng.step(feats).copy()
+        glide.append((out, eng.model_poses[0].copy()))
+    # how far along from the last good pose (0) to the model's pose (1), per frame: linear steps
+    along = [1 - np.abs(out - fed).sum() / np.abs(good - fed).sum() for out, fed in glide]
+    want = [(k + 1) / RESET_BLEND_FRAMES for k in range(RESET_BLEND_FRAMES)] + [1.0]
+    np.testing.assert_allclose(along, want, atol=0.1)  # the bone lock bends a straight blend a little
+    assert [float(np.abs(out - fed).max()) for out, fed in glide[-2:]] == [0.0, 0.0]  # then the model's own dance
+    for out, _ in glide:
+        np.testing.assert_allclose(joint_bone_lengths(out.reshape(1, 22, 3)), model.bone_lengths, atol=1e-6)
+    assert eng.stats["resets"] == 1
+
+
+def test_the_shipped_model_free_runs_a_minute_and_keeps_dancing():
+    """Regression: the old reset (state back, pose kept) re-diverged at once, about 1 400 resets a
+    minute with the dancer frozen. Now: a handful of resets and the body keeps moving."""
+    from pathlib import Path
+    from engine import features
+    from engine.music import make_stimulus
+    path = Path(__file__).resolve().parents[1] / "models" / "default.onnx"
+    eng = Engine(DancerModel(str(path)), MixtureSampler(seed=0))
+    song = make_stimulus("house_120", seconds=60, seed=0)
+    poses = eng.run_offline(features.align_to_frames(features.extract(song, SR), 1800)).reshape(-1, 22, 3)
+    speed = np.linalg.norm(np.diff(poses, axis=0), axis=-1).mean() * FPS
+    assert eng.stats["resets"] <= 30, eng.stats["resets"]
+    assert speed > 0.15, speed  # m/s, mean joint speed (frozen: 0.04)
+
+
 def test_diverging_pose_is_never_emitted(model):
     # sigma temperature 100 throws draws far beyond the divergence margin (half the training span,
     # at least 20 cm), even once they are put back on the skeleton

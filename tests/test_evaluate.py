@@ -124,6 +124,37 @@ def test_deterministic_sampling_agrees_across_seeds_and_modes(random_model_path)
     assert np.isnan(run["nll"][:, 0]).all() and np.isfinite(run["nll"][:, 1:]).all()
 
 
+def test_generate_rows_follow_the_engines_reset_rule(random_model_path):
+    """guard=True: what a generate row emits equals `Engine.run_offline` for the same prime, state,
+    sampler stream and features (resets and glides included) and never leaves the margin;
+    guard=False (the stability run's bare model) does leave it."""
+    from engine.loop import Engine
+    from engine.model import DancerModel
+    from engine.normalise import range_margin_m
+    from engine.sampler import MixtureSampler
+
+    model = DancerModel(random_model_path)
+    T, P = 120, 1
+    prime = model.prime_poses[-1:] if model.prime_poses is not None else model.pose_min[None]
+    feats = np.tile([0.3, 2.0, 1.0], (T, 1))
+    gen_feats = model.encode(np.zeros((T, 66)), feats)[None, :, 66:]
+    empty = np.zeros((0, T, 66 + 3), np.float32)
+    unit_prime = model.encode(prime, feats[:1])[None, :, :66]
+    guarded = ev.rollout(model, empty, gen_feats, unit_prime, 1, None, 3, 1.0, 0.5, progress=False)
+    bare = ev.rollout(model, empty, gen_feats, unit_prime, 1, None, 3, 1.0, 0.5, progress=False, guard=False)
+    # the same dancer in the engine: primed by the one pose (its draw is the rollout's frame 1),
+    # then free running on the same features (frames 2..T-1)
+    eng = Engine(model, MixtureSampler(seed=3), prime=(prime, feats[:1]), sigma_temperature=0.5)
+    live = eng.run_offline(feats[1:T - 1])
+    out = model.decode(guarded["generate"][0, 2:])
+    assert guarded["resets"][0] == eng.stats["resets"] > 0
+    np.testing.assert_allclose(out, live, atol=1e-4)
+    margin = range_margin_m(model.pose_min, model.pose_max)
+    assert (out >= model.pose_min - margin - 1e-5).all() and (out <= model.pose_max + margin + 1e-5).all()
+    free = model.decode(bare["generate"][0, 1:])
+    assert ((free < model.pose_min - margin) | (free > model.pose_max + margin)).any()
+
+
 @pytest.mark.parametrize("extra, fragment", [
     (["--seeds", "0"], "--seeds"),
     (["--seconds", "1"], "--seconds"),
