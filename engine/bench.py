@@ -100,6 +100,7 @@ class TorchStep:
         self.hidden, self.mixtures, self.n_features = onnx_model.hidden, onnx_model.mixtures, onnx_model.n_features
         self.prime_poses, self.prime_features = onnx_model.prime_poses, onnx_model.prime_features
         self.pose_min, self.pose_max = onnx_model.pose_min, onnx_model.pose_max
+        self.bone_lengths = onnx_model.bone_lengths
         self.batch = 0
         self.reset(batch=onnx_model.batch)
 
