@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import signal
 import socket
@@ -47,3 +49,19 @@ def start_engine(model_path, *extra, env=None):
                                       "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{ctl}",
                                       *extra], env=env or ENV, stderr=subprocess.PIPE, text=True)
     return proc, rx, ctl
+
+
+@contextlib.contextmanager
+def no_gc_pauses():
+    """While a test takes arrival times in this process: no cyclic garbage collection.
+
+    A full collection of pytest's heap (torch and every earlier test's objects) stops whichever
+    thread triggers it, a receiver's callback included, for ~0.1-0.2 s: seen in CI as a 173 ms
+    "gap" in a stream whose sender never paused. Reference counting still frees everything.
+    """
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()

@@ -45,3 +45,12 @@ def random_paper_model_path(tmp_path_factory):
     path = tmp_path_factory.mktemp("models") / "random_paper.onnx"
     export_checkpoint(random_checkpoint("paper", seed=0), path, parity_steps=100)
     return path
+
+
+@pytest.fixture()
+def no_gc():
+    """No cyclic garbage collection in this process for the test (cli_helpers.no_gc_pauses): for
+    tests whose measurement is the arrival time of frames in a receiver thread here."""
+    from cli_helpers import no_gc_pauses
+    with no_gc_pauses():
+        yield

@@ -15,7 +15,7 @@ import pytest
 import soundfile as sf
 
 from engine.skeleton import JOINTS
-from cli_helpers import DANCER, ENV, free_port  # noqa: E402
+from cli_helpers import DANCER, ENV, free_port, no_gc_pauses  # noqa: E402
 
 pyliblo3 = pytest.importorskip("pyliblo3")
 needs_oscdump = pytest.mark.skipif(shutil.which("oscdump") is None, reason="liblo-tools (oscdump) not installed")
@@ -74,9 +74,10 @@ def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(ra
                                       "--osc-in", f"127.0.0.1:{free_port()}", "--sigma-temperature", "1e-4",
                                       "--record", str(record)], env=ENV, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while len(liblo.frames) < 75 and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
+        with no_gc_pauses():  # the receiver's arrival times are the measurement
+            deadline = time.monotonic() + 60
+            while len(liblo.frames) < 75 and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.05)
         t_term = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=5)

@@ -70,7 +70,7 @@ def _play_noise(tmp_path, seconds: float):
 @pytest.mark.peers
 @pytest.mark.skipif(shutil.which("jackd") is None or shutil.which("aplay") is None,
                     reason="jackd (jackd2) and aplay (alsa-utils) are needed")
-def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_path, tmp_path):
+def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_path, tmp_path, no_gc):
     """`dancer run --audio mic` on a JACK dummy server: the server is stopped and started again.
 
     Frames never stop (no gap over 2 periods); the features follow the played noise before the
@@ -236,7 +236,7 @@ def test_recording_stays_readable_when_the_process_is_signalled(random_model_pat
 # ---------------------------------------------------------------------------------------------
 # Starved of CPU
 
-def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_path):
+def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_path, no_gc):
     """A hog process pinned to the engine's CPU, plus SIGSTOP for 0.3 s (a hard starve), while the
     engine runs in a child: overruns are counted and the frames after the stall keep the 30 Hz grid
     (no catch-up burst: no two frames closer than a third of a period after the stall)."""
