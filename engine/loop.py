@@ -100,6 +100,18 @@ class ResetGlide:
         return out
 
 
+def margin_units(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
+    """(66,) the divergence margin (engine.normalise.range_margin_m) in normalised units."""
+    return range_margin_m(pose_min, pose_max) / np.maximum(pose_max - pose_min, MIN_SPAN_M)
+
+
+def good_rows(units: np.ndarray, margin: np.ndarray, bad_input: np.ndarray) -> np.ndarray:
+    """The bad-output rule. units (B, 66) sampled, margin (66,) from margin_units, bad_input (B,)
+    the sampler's `last_bad` -> (B,) bool: finite, sampled from good input, within the margin."""
+    return (~bad_input & np.isfinite(units).all(axis=1)
+            & (units >= -margin).all(axis=1) & (units <= 1.0 + margin).all(axis=1))
+
+
 def prime_offsets(n_frames: int, dancers: int) -> np.ndarray:
     """(dancers,) int: where in a prime of n_frames each dancer starts, spread evenly (0 for dancer 0)."""
     return (np.arange(dancers) * n_frames) // max(dancers, 1)
@@ -165,8 +177,7 @@ class Engine:
         # every sampled pose goes back onto the model's skeleton (DancerModel.project), or a free
         # run's limbs drift off the body within a minute
         self.bone_lock = bool(bone_lock)
-        span = np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
-        self._margin_units = range_margin_m(model.pose_min, model.pose_max) / span  # (66,)
+        self._margin_units = margin_units(model.pose_min, model.pose_max)  # (66,)
         if mode not in ("follow", "generate"):
             raise ValueError(f"mode {mode!r}")
         if int(dancers) < 1:
@@ -287,11 +298,8 @@ class Engine:
     # ----- one frame --------------------------------------------------------------------------
 
     def _good_rows(self, units: np.ndarray) -> np.ndarray:
-        """units (B, 66) -> (B,) bool: finite, no bad sampler input, within the divergence margin
-        (engine.normalise.range_margin_m) of the training range."""
-        margin = self._margin_units
-        return (~self.sampler.last_bad & np.isfinite(units).all(axis=1)
-                & (units >= -margin).all(axis=1) & (units <= 1.0 + margin).all(axis=1))
+        """units (B, 66) -> (B,) bool (good_rows with this engine's margin and sampler)."""
+        return good_rows(units, self._margin_units, self.sampler.last_bad)
 
     def _restore(self, bad: np.ndarray) -> None:
         """Put the snapshot state back for the dancers flagged in bad (B,) bool."""

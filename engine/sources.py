@@ -19,6 +19,7 @@ child is started with backoff until the device is back.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import select
@@ -279,7 +280,7 @@ class MicSource(Source):
 
     def _reopen_loop(self) -> None:
         self._drop_child()
-        for attempt in range(1_000_000):
+        for attempt in itertools.count():
             if self._stop_event.wait(REOPEN_BACKOFF_S[min(attempt, len(REOPEN_BACKOFF_S) - 1)]):
                 return
             try:

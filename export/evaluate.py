@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import UsageError
-from engine.normalise import MIN_SPAN_M, range_margin_m
+from engine.loop import ResetGlide, good_rows, margin_units
+from engine.normalise import pose_to_unit
 from export import eval_measures as em
 
 FPS = 30  # motion frames per second (contract)
@@ -163,10 +164,8 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         mean[:, 0] = follow_frames[:, 0, :n_dim]
     gen[:, :P] = gen_prime[:, :T]
     resets = np.zeros(ng, np.int64)
-    margin = range_margin_m(model.pose_min, model.pose_max) / np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
+    margin = margin_units(model.pose_min, model.pose_max)
     snapshot = None  # (state rows of the generate dancers, their first free pose) once primed
-    from engine.loop import ResetGlide
-    from engine.normalise import pose_to_unit
     glide = ResetGlide(ng, model.bone_lengths)
     fed = gen.copy()  # what the generate rows are fed (== gen without resets)
     last_out = model.decode(gen[:, max(P - 1, 0)]) if ng else None  # metres, what went out last
@@ -188,8 +187,7 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         if t + 1 >= P:
             g = draw[n_follow_samples:]
             if guard and ng:
-                bad = (sampler.last_bad[n_follow_samples:] | ~np.isfinite(g).all(axis=1)
-                       | (g < -margin).any(axis=1) | (g > 1 + margin).any(axis=1))
+                bad = ~good_rows(g, margin, sampler.last_bad[n_follow_samples:])
                 if snapshot is None:
                     g[bad] = gen[bad, t]  # the first free pose: the prime's last where it failed
                     snapshot = ([a[nf:].copy() for a in model.state], g.copy())
@@ -290,7 +288,6 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
              metrics_path: str | None = None, seed: int = BASE_SEED, progress: bool = True) -> dict:
     """Run the experiment, write the report into out_dir and return report.json's content."""
     from engine.model import DancerModel
-    from engine.normalise import pose_to_unit
     from export.dataset import load_dataset
 
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds >= MIN_SECONDS):

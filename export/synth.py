@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
@@ -45,7 +44,7 @@ from tqdm import tqdm
 
 from engine import music
 from engine.errors import UsageError
-from engine.skeleton import FK_ORDER, FOOT_JOINTS, INDEX, JOINTS, N_JOINTS, PARENTS, REST_POSE_M, bone_offsets
+from engine.skeleton import FK_ORDER, FOOT_JOINTS, JOINTS, N_JOINTS, PARENTS, bone_offsets
 from export import measures
 
 FPS = 30  # motion frames per second

@@ -9,6 +9,8 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,3 +67,42 @@ def no_gc_pauses():
         yield
     finally:
         gc.enable()
+
+
+class FrameReceiver:
+    """Datagrams from `rx` on a thread of its own, each stamped with time.perf_counter() on arrival.
+
+    on_packet(t, messages) gets the arrival time and {address: args} of the packet (bundles
+    flattened). The thread asks for SCHED_FIFO so that its own wake-ups do not add to the timing it
+    measures (with a flooder and an engine on two cores a normal thread wakes up to ~1 ms late);
+    `precise` says whether it got it. Use with no_gc_pauses / the `no_gc` fixture.
+    """
+
+    def __init__(self, rx, on_packet):
+        self.rx, self.on_packet = rx, on_packet
+        self.precise = None
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        from engine.control import parse_packet
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))  # this thread only (Linux)
+            self.precise = True
+        except (AttributeError, OSError):
+            self.precise = False
+        while not self._done.is_set():
+            try:
+                data = self.rx.recv(65536)
+            except socket.timeout:
+                continue
+            t = time.perf_counter()
+            self.on_packet(t, {a: v for a, _, v in parse_packet(data)})
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def stop(self):
+        self._done.set()
+        self._thread.join(2)

@@ -8,7 +8,6 @@ dataset (tests/tiny_dataset.py), as tests/test_train.py does.
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -17,14 +16,12 @@ import numpy as np
 import pytest
 import torch
 
-from engine import cli
 from export import train as train_mod
 from export.dataset import fit_norms, load_dataset
 from export.model import MDRNN, MDRNNConfig, mdn_nll
 from export.train import free_run, gen_frames_at, gen_hand_flux_r, mode_mean, parse_auto_condition, rollout
-from tiny_dataset import write_tiny_dataset
+from tiny_dataset import read_metrics as _metrics, train_run as _train, write_tiny_dataset
 
-FAST = ["--preset", "small", "--seq-len", "20", "--stride", "5", "--batch-size", "8", "--seed", "3"]
 GT, GEN = 3, 2  # a cycle of 5 frames: frames 3, 4, 8, 9, 13, ... are GEN frames
 
 
@@ -47,15 +44,6 @@ def _inputs(seed: int = 1, batch: int = 2, frames: int = 13):
 
 def _is_gen(t: int) -> bool:
     return t % (GT + GEN) >= GT
-
-
-def _train(data, out, *extra) -> int:
-    return cli.main(["train", "--data", str(data), "--out", str(out), *FAST, *extra])
-
-
-def _metrics(out: Path) -> list[dict]:
-    with (out / "metrics.csv").open() as f:
-        return list(csv.DictReader(f))
 
 
 def _weights(out: Path) -> dict:

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
-import socket
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -23,7 +20,7 @@ needs_oscdump = pytest.mark.skipif(shutil.which("oscdump") is None, reason="libl
 
 def parse_oscdump(text: str) -> list[dict]:
     """oscdump -L lines -> one dict per bundle (bundles share the timetag column): address -> (tags, values)."""
-    bundles, current, stamp = [], None, None
+    bundles, current = [], None
     for line in text.splitlines():
         parts = line.split()
         if len(parts) < 2 or not parts[1].startswith("/"):

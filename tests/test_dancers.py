@@ -6,10 +6,8 @@ sampler stream), and `dancer run --dancers 3` must send three complete, differen
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -21,6 +19,7 @@ from engine.normalise import MIN_SPAN_M, range_margin_m
 from engine.model import DancerModel
 from engine.sampler import MixtureSampler
 from engine.skeleton import JOINTS, project_to_bones
+from cli_helpers import DANCER, ENV, free_port  # noqa: E402
 
 LOW_SIGMA_T = 1e-4  # keeps the random model's draws inside the pose range (no resets)
 FEATS = np.array([0.5, 0.02, 0.005])
@@ -133,15 +132,10 @@ def test_run_with_three_dancers_sends_three_complete_different_skeletons(random_
     rx.bind(("127.0.0.1", 0))
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
     rx.settimeout(0.5)
-    ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    ctl.bind(("127.0.0.1", 0))
-    ctl_port = ctl.getsockname()[1]
-    ctl.close()
-    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", ".numba_cache"))
-    proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "run", "--model", str(random_model_path),
-                             "--dancers", str(N), "--seconds", "1.5", "--sigma-temperature", "0.01",
-                             "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{ctl_port}"],
-                            env=env, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(DANCER + ["run", "--model", str(random_model_path),
+                                      "--dancers", str(N), "--seconds", "1.5", "--sigma-temperature", "0.01",
+                                      "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}", "--osc-in", f"127.0.0.1:{free_port()}"],
+                            env=ENV, stderr=subprocess.PIPE)
     bundles = []
     deadline = time.monotonic() + 60
     try:

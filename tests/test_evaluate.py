@@ -134,7 +134,7 @@ def test_generate_rows_follow_the_engines_reset_rule(random_model_path):
     from engine.sampler import MixtureSampler
 
     model = DancerModel(random_model_path)
-    T, P = 120, 1
+    T = 120
     prime = model.prime_poses[-1:] if model.prime_poses is not None else model.pose_min[None]
     feats = np.tile([0.3, 2.0, 1.0], (T, 1))
     gen_feats = model.encode(np.zeros((T, 66)), feats)[None, :, 66:]

@@ -101,7 +101,7 @@ def test_mic_capture_through_jack_has_the_files_features(jack, tmp_path):
 
     # the mic's blocks, as the engine pushes them, from the file's first sample on
     stream = features.FeatureStream(mic.sample_rate)
-    rows, pos = [], 0
+    rows = []
     offsets = np.cumsum([0] + [len(b) for b in blocks])
     for b, o in zip(blocks, offsets[:-1]):
         lo, hi = max(o, start), min(o + len(b), start + len(pcm))

@@ -9,11 +9,9 @@ quits. The values Pd set are then read back independently with python-osc.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 

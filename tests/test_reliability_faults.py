@@ -7,14 +7,12 @@ Real parts throughout: a JACK dummy server started and stopped by the test, loop
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -26,7 +24,7 @@ from engine.model import DancerModel
 from engine.osc_out import FrameEncoder, OscSender
 from engine.sampler import MixtureSampler
 from engine.sources import DEVICE_STALL_S, NoiseSource
-from cli_helpers import DANCER, free_port, start_engine, stop_process  # noqa: E402
+from cli_helpers import DANCER, FrameReceiver, free_port, start_engine, stop_process  # noqa: E402
 from cli_helpers import ENV as BASE_ENV  # noqa: E402
 
 ENV = dict(BASE_ENV, JACK_NO_AUDIO_RESERVATION="1")
@@ -77,8 +75,6 @@ def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_
     fault, fall to silence while the server is gone, and follow the noise again after it is back,
     in the same process; the log says audio_lost and audio_back; SIGTERM still exits 0.
     """
-    from engine.control import parse_packet
-
     server = _jackd()
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
@@ -87,24 +83,13 @@ def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_
                                       "--device", "system", "--osc-out", f"127.0.0.1:{rx.getsockname()[1]}",
                                       "--osc-in", f"127.0.0.1:{free_port()}", "--no-joints"],
                             env=ENV, stderr=subprocess.PIPE, text=True)
-    frames: list[tuple[float, float]] = []  # (arrival, flux_high), received on a thread of its own
-    done = threading.Event()
+    frames: list[tuple[float, float]] = []  # (arrival, flux_high)
     players = []
-
-    def receive():
-        while not done.is_set():
-            try:
-                data = rx.recv(65536)
-            except socket.timeout:
-                continue
-            msgs = {a: v for a, _, v in parse_packet(data)}
-            frames.append((time.perf_counter(), msgs["/dancer/features"][2]))
 
     def flux_between(t0, t1):
         return np.array([f for t, f in frames if t0 <= t < t1])
 
-    receiver = threading.Thread(target=receive, daemon=True)
-    receiver.start()
+    receiver = FrameReceiver(rx, lambda t, msgs: frames.append((t, msgs["/dancer/features"][2]))).start()
     try:
         end = time.monotonic() + 60
         while not frames and time.monotonic() < end:
@@ -127,8 +112,7 @@ def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_
             p.kill()
         stop_process(proc, 10)
         stop_process(server)
-        done.set()
-        receiver.join(2)
+        receiver.stop()
         rx.close()
     err = proc.stderr.read()
     assert proc.returncode == 0, err[-2000:]
@@ -243,32 +227,23 @@ def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_pat
     proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4", env=ENV)
     arrivals: list[tuple[float, int]] = []
     from engine.control import parse_packet
-
-    def collect(seconds):
-        end = time.perf_counter() + seconds
-        while time.perf_counter() < end:
-            try:
-                data = rx.recv(65536)
-            except socket.timeout:
-                continue
-            msgs = {a: v for a, _, v in parse_packet(data)}
-            arrivals.append((time.perf_counter(), msgs["/dancer/frame"][0]))
+    receiver = FrameReceiver(rx, lambda t, msgs: arrivals.append((t, msgs["/dancer/frame"][0]))).start()
 
     hog = None
     try:
         end = time.monotonic() + 60
         while not arrivals and time.monotonic() < end:
-            collect(0.2)
-        collect(0.5)
+            time.sleep(0.2)
+        time.sleep(0.5)
         cpu = sorted(os.sched_getaffinity(0))[0]
         hog = subprocess.Popen([sys.executable, "-c", f"import os; os.sched_setaffinity(0, {{{cpu}}})\nwhile True: pass"])
         os.sched_setaffinity(proc.pid, {cpu})
-        collect(1.0)
+        time.sleep(1.0)
         t_stall = time.perf_counter()
         proc.send_signal(signal.SIGSTOP)
         time.sleep(0.3)
         proc.send_signal(signal.SIGCONT)
-        collect(1.5)
+        time.sleep(1.5)
         hog.kill()
         hog.wait()
         hog = None
@@ -284,6 +259,7 @@ def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_pat
             hog.kill()
         proc.send_signal(signal.SIGTERM)
         proc.wait(10)
+        receiver.stop()
         rx.close()
     overruns = status[5]
     assert overruns >= 1  # the 0.3 s stop is 9 missed deadlines, counted as (at least) one overrun

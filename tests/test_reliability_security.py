@@ -10,7 +10,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -18,7 +17,7 @@ import pytest
 
 from engine.control import CONTROL_TABLE, DEFAULT_IN, ControlPort, parse_packet
 from engine.osc_out import encode_message
-from cli_helpers import DANCER, ENV, free_port, start_engine  # noqa: E402
+from cli_helpers import DANCER, ENV, FrameReceiver, free_port, start_engine  # noqa: E402
 
 PERIOD_S = 1 / 30
 FLOOD_PPS = 5000
@@ -144,33 +143,12 @@ def _timing(arrivals):
 def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_model_path, no_gc):
     proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4")
     arrivals = []
-    precise = {}
     phase = {"name": "start"}
-    lock = threading.Lock()
-    stop = threading.Event()
-
-    def receive():
-        # the measuring instrument must not be what jitters: with the flooder and the engine on two
-        # cores, a normal-priority receiver thread wakes up to ~1 ms late (measured: flood p99 1.45
-        # vs base 0.59 ms; with this thread on SCHED_FIFO 0.54 vs 0.61 ms). The engine itself runs
-        # at normal priority, as `dancer run` does without --realtime.
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))  # this thread only (Linux)
-            precise["rx"] = True
-        except (AttributeError, OSError):
-            precise["rx"] = False
-        while not stop.is_set():
-            try:
-                data = rx.recv(65536)
-            except socket.timeout:
-                continue
-            t = time.perf_counter()
-            frame = parse_packet(data)[0][2][0]
-            with lock:
-                arrivals.append((phase["name"], t, frame))
-
-    th = threading.Thread(target=receive, daemon=True)
-    th.start()
+    # the measuring instrument must not be what jitters: with the flooder and the engine on two
+    # cores, a normal-priority receiver thread wakes up to ~1 ms late (measured: flood p99 1.45 vs
+    # base 0.59 ms; with the receiver on SCHED_FIFO 0.54 vs 0.61 ms). The engine itself runs at
+    # normal priority, as `dancer run` does without --realtime.
+    receiver = FrameReceiver(rx, lambda t, msgs: arrivals.append((phase["name"], t, msgs["/dancer/frame"][0]))).start()
     try:
         end = time.monotonic() + 60
         while not arrivals and time.monotonic() < end:
@@ -187,8 +165,7 @@ def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_mod
         time.sleep(0.3)
         assert proc.poll() is None
     finally:
-        stop.set()
-        th.join(2)
+        receiver.stop()
         proc.send_signal(signal.SIGTERM)
         proc.wait(10)
         rx.close()
@@ -209,7 +186,7 @@ def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_mod
     # the targets: 0 late frames, p99 deviation within 1 ms of the same run's no-flood phase
     # (without a real-time receiver thread the receiver's own wake-ups add ~1 ms: allow 2)
     assert late_f == 0 and max_f < 2 * PERIOD_S
-    assert p99_f < p99_b + (1.0 if precise["rx"] else 2.0), precise
+    assert p99_f < p99_b + (1.0 if receiver.precise else 2.0), receiver.precise
     # no drift: over the whole base + flood run the frames keep 30 Hz of this machine's clock
     both = [(t, f) for p, t, f in arrivals if p in ("base", "flood")]
     slope = np.polyfit([f for _, f in both], [t for t, _ in both], 1)[0]

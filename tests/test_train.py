@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import os
 import subprocess
 import sys
@@ -14,13 +13,12 @@ import torch
 
 from engine import cli
 from export.dataset import load_dataset
-from tiny_dataset import write_tiny_dataset
+from tiny_dataset import FAST_TRAIN_ARGS, read_metrics as _metrics, train_run as _train, write_tiny_dataset
 
 VENV_BIN = Path(sys.executable).parent
 DANCER = str(VENV_BIN / "dancer")
 # Small enough for a second per epoch on one core: 4 training recordings of 60 frames, windows of
 # 20 frames every 5 -> 32 sequences, 4 batches of 8.
-FAST = ["--preset", "small", "--seq-len", "20", "--stride", "5", "--batch-size", "8", "--seed", "3"]
 
 
 @pytest.fixture(scope="module")
@@ -28,15 +26,6 @@ def tiny(tmp_path_factory):
     root = write_tiny_dataset(tmp_path_factory.mktemp("tiny"), frames=60)
     load_dataset(root)  # warm the feature cache, so subprocesses only read it
     return root
-
-
-def _train(data, out, *extra) -> int:
-    return cli.main(["train", "--data", str(data), "--out", str(out), *FAST, *extra])
-
-
-def _metrics(out: Path) -> list[dict]:
-    with (out / "metrics.csv").open() as f:
-        return list(csv.DictReader(f))
 
 
 def _load(path: Path) -> dict:
@@ -134,7 +123,7 @@ def test_torchrun_two_processes_match_one(tiny, tmp_path):
     process draws its own.
     """
     single, ddp = tmp_path / "single", tmp_path / "ddp"
-    common = ["--data", str(tiny), *FAST, "--epochs", "2", "--pose-noise", "0"]
+    common = ["--data", str(tiny), *FAST_TRAIN_ARGS, "--epochs", "2", "--pose-noise", "0"]
     assert cli.main(["train", "--out", str(single), *common]) == 0
     proc = _run_cli(sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
                     "-m", "engine.cli", "train", "--out", str(ddp), *common)

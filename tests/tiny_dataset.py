@@ -61,3 +61,19 @@ def write_tiny_dataset(out: Path, splits=("train",) * 4 + ("val",) * 2 + ("test"
     manifest = {"id": "tiny", "fps": FPS, "joints": JOINTS, "recordings": recordings}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
     return out
+
+
+FAST_TRAIN_ARGS = ["--preset", "small", "--seq-len", "20", "--stride", "5", "--batch-size", "8", "--seed", "3"]
+
+
+def train_run(data, out, *extra) -> int:
+    """`dancer train` in-process on DATA into OUT with the fast test settings; -> exit status."""
+    from engine import cli
+    return cli.main(["train", "--data", str(data), "--out", str(out), *FAST_TRAIN_ARGS, *extra])
+
+
+def read_metrics(out: Path) -> list[dict]:
+    """OUT/metrics.csv as one dict per epoch (strings)."""
+    import csv
+    with (Path(out) / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
