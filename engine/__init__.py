@@ -1,5 +1,5 @@
 """dancer's realtime side: features, onnxruntime step, sampler, audio in, OSC, clock, CLI.
 
-Never imports torch: a live daemon needs only onnxruntime, numpy, numba, python-osc,
-sounddevice and soundfile.
+Never imports torch: a live daemon needs only onnxruntime, numpy, scipy, numba, sounddevice and
+soundfile. It encodes and decodes OSC itself (osc_out, control); python-osc is a test tool only.
 """

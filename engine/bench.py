@@ -101,6 +101,7 @@ class TorchStep:
         self.prime_poses, self.prime_features = onnx_model.prime_poses, onnx_model.prime_features
         self.pose_min, self.pose_max = onnx_model.pose_min, onnx_model.pose_max
         self.bone_lengths = onnx_model.bone_lengths
+        self.body_bounds = onnx_model.body_bounds
         self.batch = 0
         self.reset(batch=onnx_model.batch)
 

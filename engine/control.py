@@ -12,7 +12,7 @@ GIL contention with the frame step (docs/performance-notes.md).
 | /dancer/pause, /resume      | none                  | stop / restart emitting, state kept     |
 | /dancer/reset               | none                  | LSTM state back to the prime snapshot   |
 | /dancer/mode                | s follow|generate     |                                         |
-| /dancer/features            | 3 f finite            | features used when the source is `osc`  |
+| /dancer/features            | F f finite (model's)  | features used when the source is `osc`  |
 | /dancer/prime               | i >= 0 (integral f ok) | switch to prime i of `--primes DIR`     |
 | /dancer/status              | none                  | reply /dancer/status i f s f f i:       |
 |                             |                       | frame, fps, mode, temperature,          |
@@ -171,8 +171,9 @@ def _check_mode(args: list) -> tuple:
 
 
 def _check_features(args: list) -> tuple:
-    if len(args) != 3:
-        raise ValueError(f"takes 3 floats, got {len(args)} arguments")
+    # the count is the model's (3, or 5 with the beat): the engine checks it (Engine.set_osc_features)
+    if not args:
+        raise ValueError("takes the model's feature floats (3, or 5 with the beat), got none")
     return tuple(_number(v, f"feature {i}") for i, v in enumerate(args))
 
 
@@ -210,8 +211,8 @@ def _mode(engine, mode):
     engine.set_mode(mode)
 
 
-def _features(engine, a, b, c):
-    engine.set_osc_features((a, b, c))
+def _features(engine, *values):
+    engine.set_osc_features(values)
 
 
 def _prime(engine, index):

@@ -1,4 +1,4 @@
-"""Causal audio features at 30 Hz: pulse clarity and two sub-band fluxes (docs/audio-features.md, v17).
+"""Causal audio features at 30 Hz: pulse clarity and two sub-band fluxes (docs/features.md, v17).
 
 Definition (§3 of the spec, the ground truth): 44.1 kHz mono float64, silence before the start,
 output j (t = j/30 s) depends only on x[0 : 1470 j).
@@ -10,6 +10,12 @@ output j (t = j/30 s) depends only on x[0 : 1470 j).
 - Sub-band flux: elliptic band-pass ellip(2, 3 dB, 40 dB) per band (50-100 Hz, 3200-6400 Hz), 50 ms
   Hamming frames every 25 ms, Euclidean distance of successive |rfft 4096| spectra, mean of the last
   200 values (5 s).
+
+- Beat (beat=True; docs/features.md, "Beat"): an onset function at 100 Hz (rectified rises of the
+  20 ms log energy of the raw signal and of the two flux bands), its exponentially forgetting
+  autocorrelation read through a comb of period multiples with a tempo prior (tempo), and its circular
+  mean at the tracked period over the last 3 s (phase, phase concentration). Outputs beat_sin, beat_cos
+  = confidence x (sin, cos) of the phase (0 on each beat, 2 pi at the next).
 
 Batch (`extract`) is the streaming object (`FeatureStream`) fed the whole signal in one push: the same
 numba kernels, the same per-frame event loop, so batch == stream bitwise for any chunking. The only
@@ -31,6 +37,8 @@ FPS = 30  # outputs per second
 HOP_SAMPLES = SAMPLE_RATE // FPS  # 1470 samples between outputs
 WINDOW_S = 5.0  # s, the trailing analysis window of every feature
 FEATURE_NAMES = ("pulse_clarity", "flux_low", "flux_high")
+BEAT_FEATURE_NAMES = ("beat_sin", "beat_cos")
+ALL_FEATURE_NAMES = FEATURE_NAMES + BEAT_FEATURE_NAMES  # what extract(beat=True) returns, in order
 
 PC_FRAME_S = 0.1  # s, power-envelope frame (MIRtoolbox spectrogram frame)
 PC_HOP_S = 0.01  # s, envelope hop (100 Hz)
@@ -66,9 +74,62 @@ N_BANDS = len(FLUX_BANDS_HZ)
 RAW_RING = 1 << PC_FRAME_SAMPLES.bit_length()  # 8192 >= 4410, power of two for mask indexing
 BAND_RING = 1 << FLUX_FRAME_SAMPLES.bit_length()  # 4096 >= 2205
 
+# --- the beat tracker's numbers (docs/features.md, "Beat"; ODF frame units: 10 ms) ---------------
+BEAT_ODF_HOP_SAMPLES = PC_HOP_SAMPLES  # 441 samples per ODF frame (one per pulse-clarity envelope frame), 10 ms
+BEAT_ODF_RATE_HZ = SAMPLE_RATE / BEAT_ODF_HOP_SAMPLES  # 100 ODF values per second
+BEAT_N_ODF_BANDS = 3  # raw signal, low band, high band
+BEAT_ODF_FRAME_SAMPLES = 2 * BEAT_ODF_HOP_SAMPLES  # 882 samples (20 ms) of energy per ODF value: a 50-100 Hz
+# tone's energy ripples by < 10 % in it (in 10 ms it swings by half, and the ripple reads as onsets)
+BEAT_ODF_FLOOR_MS = 1e-8  # mean square floor (-80 dBFS) under the log: silence and tiny noise do not flicker
+BEAT_ODF_MEAN_TAU_S = 1.0  # s, running mean removed before the autocorrelation
+BEAT_ODF_THRESH = 0.2  # log units (0.9 dB): rises below this are the noise floor's flicker, not onsets
+BEAT_ODF_WEIGHTS = (1.0, 1.0, 0.5)  # raw, low band, high band: hi-hats often subdivide the beat
+
+BEAT_MIN_BPM, BEAT_MAX_BPM = 50.0, 200.0
+BEAT_MIN_PERIOD = BEAT_ODF_RATE_HZ * 60.0 / BEAT_MAX_BPM  # 30 ODF frames
+BEAT_MAX_PERIOD = BEAT_ODF_RATE_HZ * 60.0 / BEAT_MIN_BPM  # 120 ODF frames
+BEAT_PERIOD_STEP = 0.25  # ODF frames between candidate periods
+BEAT_N_PERIODS = int(round((BEAT_MAX_PERIOD - BEAT_MIN_PERIOD) / BEAT_PERIOD_STEP)) + 1  # 361 candidates
+BEAT_COMB_MULTIPLES = 10  # multiples of a period the comb reads (those under BEAT_COMB_MAX_LAG)
+BEAT_COMB_MAX_LAG = 300  # ODF frames (3 s): longest lag the comb reads
+BEAT_ACF_LAGS = BEAT_COMB_MAX_LAG + 2  # lags 0..301 (the smoothing reads one past the comb's last)
+BEAT_ACF_TAU_S = 2.5  # s, forgetting time constant of the autocorrelation
+BEAT_PRIOR_PER_OCTAVE = 1.25  # tempo prior: x1.25 for each doubling of the tempo
+BEAT_CONTINUITY_BONUS = 0.25  # comb score bonus for periods within BEAT_CONTINUITY_WIDTH of the current one
+BEAT_CONTINUITY_WIDTH = 0.04  # relative period distance (Gaussian sigma) of the bonus
+BEAT_PHASE_WINDOW = 300  # ODF frames (3 s) of the circular mean
+BEAT_PHASE_TAU_S = 1.5  # s, weight decay of the circular mean
+BEAT_ACT_FLOOR = 2.0  # ODF units: a weighted ODF sum this small counts as no onset activity
+BEAT_ACF_FLOOR = 1.0  # ODF units^2: a zero-lag energy this small counts as no periodicity
+BEAT_CONC_LO, BEAT_CONC_HI = 0.15, 0.45  # phase concentration mapped linearly onto confidence 0..1
+BEAT_PER_LO, BEAT_PER_HI = 0.1, 0.5  # periodicity mapped linearly onto confidence 0..1
+BEAT_ODF_RING = 512  # >= BEAT_PHASE_WINDOW and BEAT_ACF_LAGS, power of two
+
+# beat float state, bf[...]: previous log energies per band, running ODF mean, tracked period (ODF
+# frames), and the newest output's phase (rad), tempo (BPM), confidence, concentration, periodicity
+BF_PREV_LOG = 0  # .. +BEAT_N_ODF_BANDS
+BF_MEAN = 3
+BF_PERIOD = 4
+BF_PHASE, BF_BPM, BF_CONF, BF_CONC, BF_PERIODICITY = 5, 6, 7, 8, 9
+N_BF = 10
+# ring arrays, br[row, pos]: ODF, mean-removed ODF
+BR_ODF, BR_CENTRED = 0, 1
+# beat int state, bi[...]: ODF frames done
+BI_FRAMES = 0
+N_BI = 1
+
+BEAT_ACF_DECAY = math.exp(-1.0 / (BEAT_ACF_TAU_S * BEAT_ODF_RATE_HZ))
+BEAT_MEAN_DECAY = math.exp(-1.0 / (BEAT_ODF_MEAN_TAU_S * BEAT_ODF_RATE_HZ))
+BEAT_PHASE_DECAY = math.exp(-1.0 / (BEAT_PHASE_TAU_S * BEAT_ODF_RATE_HZ))
+BEAT_DEFAULT_PERIOD = BEAT_ODF_RATE_HZ * 0.5  # 120 BPM before any evidence
+
 # Columns of the kernel's output rows. The first three are the model features, in FEATURE_NAMES order.
 COL_PC, COL_LOW, COL_HIGH, COL_MAX_RAW, COL_ENT_RAW, COL_GATE, COL_ENTROPY = range(7)
-N_COLS = 7
+# beat columns (filled only by a beat stream): confidence-scaled sin/cos of the phase, phase (rad),
+# tempo (BPM), confidence (0..1)
+COL_BEAT_SIN, COL_BEAT_COS, COL_BEAT_PHASE, COL_BEAT_BPM, COL_BEAT_CONF = range(7, 12)
+N_COLS = 12
+BEAT_COLS = np.array([COL_PC, COL_LOW, COL_HIGH, COL_BEAT_SIN, COL_BEAT_COS])
 
 _NEED_FFT, _DONE = 1, 0
 
@@ -278,10 +339,12 @@ def window_band_frames(band_ring, end, window, fft_in):
 
 @njit(cache=True)
 def advance(x, p, istate, fstate, raw_ring, band_ring, zi, sos, hann, hamm, rho, o_ring, p_ring, f_ring,
-            fft_in, y_work, p_work, r_work, out):
+            fft_in, y_work, p_work, r_work, out, bf, bi, br, acf, prior, bwork):
     """The per-sample event loop of §4.2, from x[p]. Runs until x is used up or a flux frame needs its FFT.
 
     istate int64: [n, i_pc, i_fx, j, o_pos, f_pos, n_out_this_push]; fstate float64: [P_prev, power_norm].
+    bf, bi, br, acf, prior, bwork: the beat tracker's state (engine/beat.py), empty arrays for no beat:
+    an ODF frame at each PC frame, the beat columns at each output.
     Events at one sample are handled in the order PC frame, flux frame, output, so an output includes
     frames that end exactly at it. Returns (p, status): status 1 = fft_in holds a flux frame to finish
     with flux_update before calling again, 0 = x consumed.
@@ -303,6 +366,8 @@ def advance(x, p, istate, fstate, raw_ring, band_ring, zi, sos, hann, hamm, rho,
             p_ring[pos] = power
             fstate[0] = power
             istate[4] = (pos + 1) % w_pc
+            if bf.shape[0] > 0:
+                beat_odf_frame(raw_ring, band_ring, n, bf, bi, br, acf)
         # flux frame ending at n: hand the windowed frames to the caller's FFT
         if n == (FLUX_HOP_NUM * (istate[2] + 1)) // FLUX_HOP_DEN:
             window_band_frames(band_ring, n, hamm, fft_in)
@@ -322,6 +387,15 @@ def advance(x, p, istate, fstate, raw_ring, band_ring, zi, sos, hann, hamm, rho,
                 for i in range(w_fx):
                     acc += f_ring[b, (fpos + i) % w_fx]
                 row[1 + b] = acc / w_fx
+            if bf.shape[0] > 0:
+                beat_tempo(acf, prior, bf, bwork)
+                beat_phase(br, bi, bf, n / BEAT_ODF_HOP_SAMPLES)
+                conf = bf[BF_CONF]
+                row[COL_BEAT_SIN] = conf * math.sin(bf[BF_PHASE])
+                row[COL_BEAT_COS] = conf * math.cos(bf[BF_PHASE])
+                row[COL_BEAT_PHASE] = bf[BF_PHASE]
+                row[COL_BEAT_BPM] = bf[BF_BPM]
+                row[COL_BEAT_CONF] = conf
             istate[6] += 1
         if p >= length:
             return p, 0
@@ -380,6 +454,153 @@ def flux_spectra(x_b: np.ndarray, ends) -> np.ndarray:
     return out
 
 
+# --- beat tracker kernels (called from advance; state made by beat_state) -------------------------
+def beat_period_prior() -> np.ndarray:
+    """(BEAT_N_PERIODS,) float64 prior weight of each candidate period: (tempo / 200 BPM)^log2(1.25), max 1."""
+    periods = BEAT_MIN_PERIOD + BEAT_PERIOD_STEP * np.arange(BEAT_N_PERIODS)
+    return (BEAT_MIN_PERIOD / periods) ** math.log2(BEAT_PRIOR_PER_OCTAVE)
+
+
+def beat_state() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fresh tracker state: bf (N_BF,), bi (N_BI,) int64, br (2, BEAT_ODF_RING), acf (BEAT_ACF_LAGS,),
+    work (BEAT_N_PERIODS + BEAT_ACF_LAGS,) scratch."""
+    bf = np.zeros(N_BF)
+    bi = np.zeros(N_BI, dtype=np.int64)
+    br = np.zeros((2, BEAT_ODF_RING))
+    acf = np.zeros(BEAT_ACF_LAGS)
+    work = np.zeros(BEAT_N_PERIODS + BEAT_ACF_LAGS)
+    beat_reset(bf, bi, br, acf, work)
+    return bf, bi, br, acf, work
+
+
+def beat_reset(bf, bi, br, acf, work) -> None:
+    """The tracker back to silence before the start: no onsets, 120 BPM, confidence 0."""
+    for a in (bf, bi, br, acf, work):
+        a[...] = 0
+    bf[BF_PREV_LOG : BF_PREV_LOG + BEAT_N_ODF_BANDS] = math.log(BEAT_ODF_FLOOR_MS)
+    bf[BF_PERIOD] = BEAT_DEFAULT_PERIOD
+
+
+@njit(cache=True)
+def band_log_energy(ring, end, mask, length):
+    """log(mean over q < length of ring[(end - length + q) & mask]^2, plus BEAT_ODF_FLOOR_MS)."""
+    acc = 0.0
+    start = end - length
+    for q in range(length):
+        v = ring[(start + q) & mask]
+        acc += v * v
+    return math.log(acc / length + BEAT_ODF_FLOOR_MS)
+
+
+@njit(cache=True)
+def beat_odf_frame(raw_ring, band_ring, end, bf, bi, br, acf):
+    """One ODF frame ending at sample `end`: rectified log-energy rises summed over the bands, pushed
+    into the rings, and the forgetting autocorrelation acf (BEAT_ACF_LAGS,) updated with it."""
+    raw_mask = raw_ring.shape[0] - 1
+    band_mask = band_ring.shape[1] - 1
+    odf = 0.0
+    for b in range(BEAT_N_ODF_BANDS):
+        if b == 0:
+            c = band_log_energy(raw_ring, end, raw_mask, BEAT_ODF_FRAME_SAMPLES)
+        else:
+            c = band_log_energy(band_ring[b - 1], end, band_mask, BEAT_ODF_FRAME_SAMPLES)
+        rise = c - bf[BF_PREV_LOG + b] - BEAT_ODF_THRESH
+        bf[BF_PREV_LOG + b] = c
+        if rise > 0.0:
+            odf += BEAT_ODF_WEIGHTS[b] * rise
+    mean = BEAT_MEAN_DECAY * bf[BF_MEAN] + (1.0 - BEAT_MEAN_DECAY) * odf
+    bf[BF_MEAN] = mean
+    mask = br.shape[1] - 1
+    i = bi[BI_FRAMES]
+    pos = i & mask
+    br[BR_ODF, pos] = odf
+    centred = odf - mean
+    br[BR_CENTRED, pos] = centred
+    for k in range(BEAT_ACF_LAGS):
+        acf[k] = BEAT_ACF_DECAY * acf[k] + centred * br[BR_CENTRED, (i - k) & mask]
+    bi[BI_FRAMES] = i + 1
+
+
+@njit(cache=True)
+def beat_tempo(acf, prior, bf, work):
+    """Tracked period (ODF frames) from the comb over the autocorrelation; writes bf[BF_PERIOD] and the
+    periodicity (best comb mean / zero-lag energy) into bf[BF_PERIODICITY]. work: scratch (BEAT_N_PERIODS + BEAT_ACF_LAGS,)."""
+    smooth = work[BEAT_N_PERIODS:]
+    n_lags = acf.shape[0]
+    smooth[0] = acf[0]
+    for k in range(1, n_lags - 1):
+        smooth[k] = 0.25 * acf[k - 1] + 0.5 * acf[k] + 0.25 * acf[k + 1]
+    smooth[n_lags - 1] = acf[n_lags - 1]
+    prev = bf[BF_PERIOD]
+    best = -np.inf
+    best_c = 0
+    best_mean = 0.0
+    for c in range(BEAT_N_PERIODS):
+        period = BEAT_MIN_PERIOD + BEAT_PERIOD_STEP * c
+        s = 0.0
+        cnt = 0
+        for m in range(1, BEAT_COMB_MULTIPLES + 1):
+            lag = m * period
+            if lag > BEAT_COMB_MAX_LAG:
+                break
+            k0 = int(lag)
+            f = lag - k0
+            s += (1.0 - f) * smooth[k0] + f * smooth[k0 + 1]
+            cnt += 1
+        mean = s / cnt
+        d = math.log(period / prev) / BEAT_CONTINUITY_WIDTH
+        score = mean * prior[c] * (1.0 + BEAT_CONTINUITY_BONUS * math.exp(-0.5 * d * d))
+        work[c] = score
+        if score > best:
+            best = score
+            best_c = c
+            best_mean = mean
+    # parabolic refinement between the neighbouring candidates
+    shift = 0.0
+    if 0 < best_c < BEAT_N_PERIODS - 1:
+        a, b, c2 = work[best_c - 1], work[best_c], work[best_c + 1]
+        den = a - 2.0 * b + c2
+        if den < 0.0:
+            shift = min(max(0.5 * (a - c2) / den, -0.5), 0.5)
+    if best_mean > 0.0:
+        period = BEAT_MIN_PERIOD + BEAT_PERIOD_STEP * (best_c + shift)
+        bf[BF_PERIOD] = period
+    bf[BF_PERIODICITY] = max(best_mean, 0.0) / (acf[0] + BEAT_ACF_FLOOR)
+
+
+@njit(cache=True)
+def beat_phase(br, bi, bf, t_out):
+    """Beat phase at time t_out (ODF frame units, frame i ends at i) from the ODF's circular mean over
+    the last BEAT_PHASE_WINDOW frames at the tracked period; writes phase, concentration, confidence, tempo."""
+    period = bf[BF_PERIOD]
+    mask = br.shape[1] - 1
+    i = bi[BI_FRAMES] - 1  # newest frame
+    w_step = 2.0 * math.pi / period
+    cr, ci = 1.0, 0.0  # exp(i w k), rotated step by step
+    sr, si = math.cos(w_step), math.sin(w_step)
+    zr, zi = 0.0, 0.0
+    total = 0.0
+    g = 1.0
+    n = min(BEAT_PHASE_WINDOW, i + 1)
+    for k in range(n):
+        v = g * br[BR_ODF, (i - k) & mask]
+        zr += v * cr
+        zi += v * ci
+        total += v
+        cr, ci = cr * sr - ci * si, cr * si + ci * sr
+        g *= BEAT_PHASE_DECAY
+    conc = math.sqrt(zr * zr + zi * zi) / (total + BEAT_ACT_FLOOR)
+    # arg z = 2 pi (frames since the last onset frame) / period; an onset in frame i lies at i - 0.5
+    phi = math.atan2(zi, zr) + w_step * (t_out - (i + 1) + 0.5)
+    phi = phi % (2.0 * math.pi)
+    conf_c = min(max((conc - BEAT_CONC_LO) / (BEAT_CONC_HI - BEAT_CONC_LO), 0.0), 1.0)
+    conf_p = min(max((bf[BF_PERIODICITY] - BEAT_PER_LO) / (BEAT_PER_HI - BEAT_PER_LO), 0.0), 1.0)
+    bf[BF_PHASE] = phi
+    bf[BF_CONC] = conc
+    bf[BF_CONF] = conf_c * conf_p
+    bf[BF_BPM] = 60.0 * BEAT_ODF_RATE_HZ / period
+
+
 # --- input conversion -------------------------------------------------------------------------------
 def _to_mono_float(block, channels=None) -> np.ndarray:
     """(n,) or (n, C) int/float -> (n,) float64, ints scaled to [-1, 1], channels averaged."""
@@ -413,9 +634,26 @@ class FeatureStream:
     become 0 (counted in `.bad_samples`) and values are clipped to [-1, 1], identically in `extract`.
     """
 
-    def __init__(self, sample_rate: int = SAMPLE_RATE, channels: int | None = None):
+    def __init__(self, sample_rate: int = SAMPLE_RATE, channels: int | None = None, beat: bool = False,
+                 names=None):
         self.sample_rate = int(sample_rate)
         self.channels = channels
+        # names (a model's feature list) picks the columns push returns, in that order, and switches the
+        # beat on when it asks for a beat feature; None: the 3 features, or the 5 with beat=True
+        self._cols = None
+        if names is not None:
+            beat, self._cols = feature_columns(names)
+            self._names = tuple(names)
+        self.beat = bool(beat)
+        if names is None:
+            self._names = ALL_FEATURE_NAMES if self.beat else FEATURE_NAMES
+        # the beat tracker's state (bf, bi, br, acf, work); empty arrays (same types) switch it off in advance
+        if self.beat:
+            self._beat = beat_state()
+            self._beat_prior = beat_period_prior()
+        else:
+            self._beat = (np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((2, 0)), np.zeros(0), np.zeros(0))
+            self._beat_prior = np.zeros(0)
         self._resampler = Resampler(self.sample_rate, SAMPLE_RATE)
         self._sos = np.ascontiguousarray(np.stack([band_sos(b) for b in FLUX_BANDS_HZ]))  # (bands, 2, 6)
         self._hann = matlab_hanning(PC_FRAME_SAMPLES)
@@ -447,6 +685,8 @@ class FeatureStream:
         self._fstate[0] = 0.0
         self._fstate[1] = PC_FFT / 2 * float(np.sum(self._hann**2))
         self._resampler.reset()
+        if self.beat:
+            beat_reset(*self._beat)
         self.bad_samples = 0
 
     @property
@@ -474,29 +714,52 @@ class FeatureStream:
         ist = self._istate
         ist[6] = 0
         p = 0
+        bf, bi, br, acf, bwork = self._beat
         while True:
             p, status = advance(x, p, ist, self._fstate, self._raw_ring, self._band_ring, self._zi, self._sos,
                                 self._hann, self._hamm, self._rho, self._o_ring, self._p_ring, self._f_ring,
-                                self._fft_in, self._y_work, self._p_work, self._r_work, out)
+                                self._fft_in, self._y_work, self._p_work, self._r_work, out,
+                                bf, bi, br, acf, self._beat_prior, bwork)
             if status == _DONE:
                 break
             np.fft.rfft(self._fft_in, axis=1, out=self._spec)
             flux_update(self._spec, self._m_prev, self._f_ring, ist)
         return out[: int(ist[6])]
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The columns push returns: FEATURE_NAMES, then BEAT_FEATURE_NAMES for a beat stream, or `names`."""
+        return self._names
+
+    @property
+    def n_features(self) -> int:
+        return len(self.names)
+
+    @property
+    def beat_now(self) -> tuple[float, float, float] | None:
+        """(tempo BPM, phase rad, confidence 0..1) at the newest output of a beat stream, else None."""
+        if not self.beat:
+            return None
+        bf = self._beat[0]
+        return float(bf[BF_BPM]), float(bf[BF_PHASE]), float(bf[BF_CONF])
+
     def push(self, block) -> np.ndarray:
-        """block (n,) or (n, C) -> (n_new, 3) float64 [pulse_clarity, flux_low, flux_high]."""
-        return self._push_rows(block)[:, :3].copy()
+        """block (n,) or (n, C) -> (n_new, 3) float64 [pulse_clarity, flux_low, flux_high], or (n_new, 5)
+        with beat_sin, beat_cos for a beat stream."""
+        rows = self._push_rows(block)
+        if self._cols is not None:
+            return rows[:, self._cols]
+        return rows[:, BEAT_COLS] if self.beat else rows[:, :3].copy()
 
     def push_all(self, block) -> dict[str, np.ndarray]:
         """Like push, but every field of §3.3 for the new outputs (each (n_new,)), as extract_all."""
         j_end = self.n_outputs
         rows = self._push_rows(block).copy()
-        return _fields(rows, np.arange(j_end + 1, j_end + 1 + rows.shape[0]))
+        return _fields(rows, np.arange(j_end + 1, j_end + 1 + rows.shape[0]), self.beat)
 
 
-def _fields(rows: np.ndarray, j: np.ndarray) -> dict[str, np.ndarray]:
-    return {
+def _fields(rows: np.ndarray, j: np.ndarray, beat: bool = False) -> dict[str, np.ndarray]:
+    out = {
         "t": j / FPS,
         "pc_max_raw": rows[:, COL_MAX_RAW].copy(),
         "pc_ent_raw": rows[:, COL_ENT_RAW].copy(),
@@ -507,21 +770,46 @@ def _fields(rows: np.ndarray, j: np.ndarray) -> dict[str, np.ndarray]:
         "sbf_high": rows[:, COL_HIGH].copy(),
         "valid": j >= VALID_FROM_J,
     }
+    if beat:
+        out.update({
+            "beat_sin": rows[:, COL_BEAT_SIN].copy(),
+            "beat_cos": rows[:, COL_BEAT_COS].copy(),
+            "beat_phase": rows[:, COL_BEAT_PHASE].copy(),
+            "beat_bpm": rows[:, COL_BEAT_BPM].copy(),
+            "beat_confidence": rows[:, COL_BEAT_CONF].copy(),
+        })
+    return out
 
 
-def extract(audio, sample_rate: int) -> np.ndarray:
-    """audio (N,) or (N, C) int/float at sample_rate -> (J, 3) float64 [pulse_clarity, flux_low, flux_high].
+def feature_columns(names) -> tuple[bool, np.ndarray]:
+    """A model's feature list -> (beat needed, (F,) columns of the stream's rows that give them in order).
+
+    Raises ValueError naming the features this engine does not compute.
+    """
+    names = list(names)
+    unknown = [n for n in names if n not in ALL_FEATURE_NAMES]
+    if unknown or not names:
+        raise ValueError(f"unknown feature(s) {', '.join(map(repr, unknown)) or '(none listed)'}; "
+                         f"this engine computes {', '.join(ALL_FEATURE_NAMES)}")
+    col_of = dict(zip(ALL_FEATURE_NAMES, BEAT_COLS.tolist()))
+    return any(n in BEAT_FEATURE_NAMES for n in names), np.array([col_of[n] for n in names], dtype=np.int64)
+
+
+def extract(audio, sample_rate: int, beat: bool = False, names=None) -> np.ndarray:
+    """audio (N,) or (N, C) int/float at sample_rate -> (J, 3) float64 [pulse_clarity, flux_low, flux_high],
+    or (J, 5) with beat_sin, beat_cos when beat=True, or (J, len(names)) for a model's feature list.
 
     J = floor(N_44k / 1470), N_44k the length after resampling to 44.1 kHz (N itself at 44.1 kHz).
     Row j-1 is output j at t = j/30 s, computed from the audio before that instant.
     """
-    return FeatureStream(sample_rate).push(audio)
+    return FeatureStream(sample_rate, beat=beat, names=names).push(audio)
 
 
-def extract_all(audio, sample_rate: int) -> dict[str, np.ndarray]:
+def extract_all(audio, sample_rate: int, beat: bool = False) -> dict[str, np.ndarray]:
     """Every field of §3.3, each (J,): t (s), pc_max_raw, pc_ent_raw, pc_gate (bool), pc, pc_entropy,
-    sbf_low, sbf_high, valid (bool)."""
-    return FeatureStream(sample_rate).push_all(audio)
+    sbf_low, sbf_high, valid (bool); with beat=True also beat_sin, beat_cos, beat_phase (rad, 0 on a
+    beat), beat_bpm (the tracked tempo), beat_confidence (0..1)."""
+    return FeatureStream(sample_rate, beat=beat).push_all(audio)
 
 
 def align_to_frames(features: np.ndarray, n_frames: int) -> np.ndarray:
@@ -548,3 +836,4 @@ def warm_up() -> None:
     block = rng.uniform(-0.1, 0.1, HOP_SAMPLES + 1)
     FeatureStream(SAMPLE_RATE).push(block)
     FeatureStream(48_000).push(block)
+    FeatureStream(SAMPLE_RATE, beat=True).push(block)

@@ -1,4 +1,5 @@
-"""`dancer features AUDIO --out F.npy|F.csv`: the (J, 3) causal features of an audio file."""
+"""`dancer features AUDIO --out F.npy|F.csv [--beat]`: the (J, 3) causal features of an audio file, (J, 5)
+with the beat (beat_sin, beat_cos)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("audio", help="audio file (WAV, FLAC, OGG, MP3), any sample rate and channel count")
     parser.add_argument("--out", required=True, help="output file: .npy (J, 3) float64 or .csv with a header")
     parser.add_argument("--all", action="store_true",
-                        help="write every field of docs/audio-features.md §3.3 (csv only), not just the 3 features")
+                        help="write every field of docs/features.md §3.3 (csv only), not just the 3 features")
+    parser.add_argument("--beat", action="store_true",
+                        help="add the beat tracker's beat_sin, beat_cos (J, 5); with --all also beat_phase, "
+                             "beat_bpm, beat_confidence")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -30,21 +34,23 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: folder {out_dir} does not exist")
 
     from engine.audio_io import load_audio
-    from engine.features import FEATURE_NAMES, extract, extract_all
+    from engine.features import ALL_FEATURE_NAMES, FEATURE_NAMES, extract, extract_all
 
     audio, sample_rate = load_audio(args.audio)
+    beat = bool(args.beat)
+    names = ALL_FEATURE_NAMES if beat else FEATURE_NAMES
     if args.all:
-        fields = extract_all(audio, sample_rate)
+        fields = extract_all(audio, sample_rate, beat=beat)
         names = list(fields)
         table = np.column_stack([fields[k].astype(np.float64) for k in names])
         np.savetxt(args.out, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
         n_rows = table.shape[0]
     else:
-        feats = extract(audio, sample_rate)
+        feats = extract(audio, sample_rate, beat=beat)
         if ext == ".npy":
             np.save(args.out, feats)
         else:
-            np.savetxt(args.out, feats, delimiter=",", header=",".join(FEATURE_NAMES), comments="", fmt="%.17g")
+            np.savetxt(args.out, feats, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
         n_rows = feats.shape[0]
-    print(f"{args.out}: {n_rows} frames x 3 features at 30 Hz from {args.audio} ({sample_rate} Hz)")
+    print(f"{args.out}: {n_rows} frames x {len(names)} features at 30 Hz from {args.audio} ({sample_rate} Hz)")
     return 0

@@ -3,7 +3,7 @@
 The same Engine step as `dancer run` (model, sampler, prime, bad-output handling), fed the file's
 features aligned to the frames exactly as the live loop sees them (`align_to_frames`), with no
 clock. Writes MOTION.npy, float32 (T, 22, 3) metres, T = floor(duration * 30), and the features
-each frame used next to it as MOTION.features.npy, float32 (T, 3).
+each frame used next to it as MOTION.features.npy, float32 (T, F) (the model's features: 3, or 5 with the beat).
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def generate(model, audio: np.ndarray, sample_rate: int, mode: str = "generate", seed: int = 0,
              temperature: float = 1.0, sigma_temperature: float = 1.0, prime=None, progress: bool = False):
-    """-> (motion (T, 22, 3) float32 metres, features (T, 3) float32 as used per frame)."""
+    """-> (motion (T, 22, 3) float32 metres, features (T, F) float32 as used per frame, F the model's)."""
     from engine import features, sampler as sampler_mod
     from engine.loop import FPS, Engine
 
-    feats = features.extract(audio, sample_rate)
+    feats = features.extract(audio, sample_rate, names=model.features)
     n_frames = int(len(audio) * FPS // sample_rate)
     aligned = features.align_to_frames(feats, n_frames)
     engine = Engine(model, sampler_mod.MixtureSampler(seed=seed), mode=mode, temperature=temperature,

@@ -19,8 +19,9 @@ loops) with the live features, and emits the prediction; `generate` feeds back i
 pose. At start-up the model is run through the whole prime quietly (follow), and the state right
 after it is kept as a snapshot: `/dancer/reset` and any bad output restore it.
 
-Bad output (NaN/Inf, or a pose beyond `engine.normalise.range_margin_m` outside
-pose_min/pose_max: half the span, at least 20 cm) puts that dancer (only) back at the snapshot,
+Bad output (NaN/Inf, a pose beyond `engine.normalise.range_margin_m` outside
+pose_min/pose_max: half the span, at least 20 cm, or a body shape outside the training set's:
+engine.plausibility, counted in stats["collapses"]) puts that dancer (only) back at the snapshot,
 state and pose together: a restored state fed the pose it had just before diverging is not a
 state the model has seen with that pose, and diverged again on the next frame (measured on the
 default model before this rule: ~1 400 resets a minute, a frozen dancer; with it: 5-6). What goes
@@ -46,6 +47,7 @@ import numpy as np
 
 from engine.clock import FrameClock
 from engine.normalise import MIN_SPAN_M, range_margin_m
+from engine.plausibility import plausible
 
 FPS = 30
 REPORT_S = 0.5  # seconds between status callbacks
@@ -57,10 +59,10 @@ PREWARM_SPIN_S = 0.0005  # busy wait before the warm-up step (time.sleep oversho
 RESET_BLEND_FRAMES = 9  # frames over which the emitted pose glides from the last good pose after a reset
 
 
-def silence_features() -> np.ndarray:
-    """The feature vector of silence, (3,) float64: what frame 0 uses (align_to_frames)."""
+def silence_features(n_features: int = 3) -> np.ndarray:
+    """The feature vector of silence, (n_features,) float64: what frame 0 uses (align_to_frames)."""
     from engine import features
-    return np.asarray(features.align_to_frames(np.zeros((1, 3)), 1)[0], np.float64)
+    return np.asarray(features.align_to_frames(np.zeros((1, n_features)), 1)[0], np.float64)
 
 
 class ResetGlide:
@@ -106,10 +108,20 @@ def margin_units(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
 
 
 def good_rows(units: np.ndarray, margin: np.ndarray, bad_input: np.ndarray) -> np.ndarray:
-    """The bad-output rule. units (B, 66) sampled, margin (66,) from margin_units, bad_input (B,)
-    the sampler's `last_bad` -> (B,) bool: finite, sampled from good input, within the margin."""
+    """The coordinate part of the bad-output rule. units (B, 66) sampled, margin (66,) from
+    margin_units, bad_input (B,) the sampler's `last_bad` -> (B,) bool: finite, sampled from good
+    input, within the margin."""
     return (~bad_input & np.isfinite(units).all(axis=1)
             & (units >= -margin).all(axis=1) & (units <= 1.0 + margin).all(axis=1))
+
+
+def good_output(model, units: np.ndarray, margin: np.ndarray, bad_input: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The whole bad-output rule, shared by the engine and `dancer evaluate`: units (B, 66)
+    sampled -> (good (B,) bool, plausible (B,) bool). good = the coordinate rule (good_rows) and
+    the body-plausibility rule (engine.plausibility, the model's `body_bounds`) both hold;
+    plausible is the body rule alone, so a caller can count collapses apart from range exits."""
+    body_ok = plausible(model.decode(units), model.body_bounds)
+    return good_rows(units, margin, bad_input) & body_ok, body_ok
 
 
 def prime_offsets(n_frames: int, dancers: int) -> np.ndarray:
@@ -164,8 +176,9 @@ class Engine:
     """model: DancerModel (resized to `dancers`). sampler: MixtureSampler (resized to `dancers`).
     source: engine.sources.Source or None. sender: OscSender or None. encoder: FrameEncoder, or a
     list of `dancers` FrameEncoders (one prefix each), or None. control: ControlPort or None.
-    prime: (poses (T, 66) metres, features (T, 3) raw or None) or None for the model's own.
-    recorder: object with append(pose (66,), features (3,)) or None (dancer 0).
+    prime: (poses (T, 66) metres, features (T, F) raw or None) or None for the model's own.
+    recorder: object with append(pose (66,), features (F,)) or None (dancer 0).
+    F = model.n_features: the engine computes the model's own feature list (model.features).
     prewarm_ms: > 0 runs a throwaway step that long before each deadline (Engine.run only).
     """
 
@@ -195,14 +208,14 @@ class Engine:
             raise ValueError(f"need one encoder per dancer ({self.dancers}), got {len(encoder)}")
         self.encoders = encoder
         self.recorder = recorder
-        # frame listeners: f(engine, frame_index, pose (66,) metres, features (3,)) once per emitted
+        # frame listeners: f(engine, frame_index, pose (66,) metres, features (F,)) once per emitted
         # frame (engine.viewer; dancer 0); pollers: f(engine) between frames, where the control port is read
         self.listeners: list = []
         self.pollers: list = []
         self.mode = mode
         self.temperature, self.sigma_temperature = float(temperature), float(sigma_temperature)
         self.paused = False
-        self.silence = silence_features()
+        self.silence = silence_features(model.n_features)
         if prime is None:
             poses, feats = model.prime_poses, model.prime_features
         else:
@@ -212,15 +225,18 @@ class Engine:
             poses, feats = REST_POSE_M.reshape(1, 66), None
         self.prime_poses = np.asarray(poses, np.float64).reshape(-1, 66)
         self.prime_features = (np.tile(self.silence, (len(self.prime_poses), 1)) if feats is None
-                               else np.asarray(feats, np.float64).reshape(len(self.prime_poses), 3))
+                               else np.asarray(feats, np.float64).reshape(len(self.prime_poses), model.n_features))
         self.offsets = prime_offsets(len(self.prime_poses), self.dancers)  # (B,)
         self.features = self.silence.copy()
         self.feature_stream = None
+        if source is not None and source.kind == "features":
+            source.n_features = model.n_features
         if source is not None and source.kind == "audio":
-            self.feature_stream = features.FeatureStream(source.sample_rate)
+            self.feature_stream = features.FeatureStream(source.sample_rate, names=model.features)
         self.frame = 0  # frames emitted
         self.follow_index = 0
-        self.stats = {"resets": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0, "late_wakes": 0}
+        self.stats = {"resets": 0, "collapses": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0,
+                      "late_wakes": 0}
         self.clock = FrameClock(FPS)
         self.step_ms = np.zeros(TIMING_FRAMES)
         self.emit_times = np.zeros(TIMING_FRAMES)
@@ -262,7 +278,7 @@ class Engine:
         if self.bone_lock:
             finite = np.isfinite(units).all(axis=1)
             units[finite] = self.model.project(units[finite])
-        good = self._good_rows(units)
+        good, _ = self._good_rows(units)
         poses[good] = self.model.decode(units)[good]
         self._snapshot = (self.model.state, poses.copy())
         self._set_poses(poses)
@@ -279,6 +295,10 @@ class Engine:
         self.mode = mode
 
     def set_osc_features(self, feats) -> None:
+        """/dancer/features: exactly the model's features, in its order (ValueError otherwise)."""
+        if len(feats) != self.model.n_features:
+            raise ValueError(f"takes {self.model.n_features} floats (the model's features: "
+                             f"{', '.join(self.model.features)}), got {len(feats)}")
         if self.source is not None and self.source.kind == "features":
             self.source.set(feats)
 
@@ -297,9 +317,10 @@ class Engine:
 
     # ----- one frame --------------------------------------------------------------------------
 
-    def _good_rows(self, units: np.ndarray) -> np.ndarray:
-        """units (B, 66) -> (B,) bool (good_rows with this engine's margin and sampler)."""
-        return good_rows(units, self._margin_units, self.sampler.last_bad)
+    def _good_rows(self, units: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """units (B, 66) -> (good (B,), plausible (B,)): good_output with this engine's model,
+        margin and sampler."""
+        return good_output(self.model, units, self._margin_units, self.sampler.last_bad)
 
     def _restore(self, bad: np.ndarray) -> None:
         """Put the snapshot state back for the dancers flagged in bad (B,) bool."""
@@ -328,12 +349,13 @@ class Engine:
         if self.bone_lock:
             finite = np.isfinite(units).all(axis=1)
             units[finite] = self.model.project(units[finite])
-        good = self._good_rows(units)
+        good, body_ok = self._good_rows(units)
         if good.all():
             self.model_poses = self.model.decode(units)
         else:
             bad = ~good
             self.stats["resets"] += int(bad.sum())
+            self.stats["collapses"] += int((~body_ok).sum())
             self._restore(bad)
             poses = self.model.decode(units) if good.any() else self.model_poses.copy()
             poses[bad] = self._snapshot[1][bad]  # state and pose go back together
@@ -449,7 +471,7 @@ class Engine:
             k = self._wait_next()
 
     def run_offline(self, features: np.ndarray, progress=None) -> np.ndarray:
-        """features (T, 3) raw, aligned to frames (align_to_frames) -> poses (T, 66) float32 metres
+        """features (T, F) raw, aligned to frames (align_to_frames) -> poses (T, 66) float32 metres
         for one dancer, (T, B, 66) for several."""
         features = np.asarray(features, np.float64)
         out = np.empty((len(features), self.dancers, 66), np.float32)

@@ -18,6 +18,8 @@ import os
 import numpy as np
 
 from engine.errors import UsageError
+from engine.plausibility import OFF, check_body_range
+from engine.plausibility import limits as body_limits
 from engine.skeleton import REST_POSE_M, joint_bone_lengths, project_to_bones
 from engine.normalise import apply_feature_norm, check_feature_norm, pose_to_unit, unit_to_pose
 
@@ -117,6 +119,11 @@ class DancerModel:
         self.sample_rate = meta["sample_rate"]
         self.joints = list(meta["joints"])
         self.features = list(meta["features"])
+        try:  # the engine computes exactly the model's features: any it does not know is fatal here
+            from engine.features import feature_columns
+            feature_columns(self.features)
+        except ValueError as exc:
+            raise self._fail(f"metadata features: {exc}") from None
         try:
             check_feature_norm(meta["feature_norm"], self.n_features)
         except ValueError as exc:
@@ -143,6 +150,17 @@ class DancerModel:
         # the skeleton the model dances on: its prime's bone lengths (the rest pose without a prime)
         self.bone_lengths = joint_bone_lengths(
             self.prime_poses.reshape(-1, 22, 3) if self.prime_poses is not None else REST_POSE_M)
+        # the body-plausibility rule's bounds (engine.plausibility), the training set's, stored at
+        # export. A model made before the rule has none and the rule is off for it: its prime alone
+        # (one 10 s recording) is far narrower than the training set (measured: it flags half the
+        # frames of the old default model's free runs whose hands reach as far as training did).
+        self.body_range = meta.get("body_range")
+        if self.body_range is not None:
+            try:
+                check_body_range(self.body_range)
+            except ValueError as exc:
+                raise self._fail(f"metadata {exc}") from None
+        self.body_bounds = body_limits(self.body_range) if self.body_range is not None else OFF
 
     def _vector(self, key: str) -> np.ndarray:
         try:

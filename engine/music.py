@@ -3,7 +3,7 @@
 The six training stimuli differ in tempo, tonality and beat presence (as the paper's), and each one
 *changes inside the recording*: sections with and without a beat, breaks, drops and crescendos, so
 that movement which follows the music differs from movement that only continues itself
-(docs/making-audio-matter.md). Instruments are placed where the features listen:
+(docs/audio-matters.md). Instruments are placed where the features listen:
 
 - kick drum and bass: 50-100 Hz (the `flux_low` band),
 - hi-hats and noise shimmer: 3200-6400 Hz (the `flux_high` band),

@@ -5,9 +5,9 @@ and the ONNX metadata; the engine applies exactly the same functions to live inp
 
 - Pose: min-max per coordinate to 0..1 (the paper's normalisation). Coordinates with no range
   (the root, always at the origin) keep a span of `MIN_SPAN_M` so nothing divides by zero.
-- Pulse clarity: already 0..1 in practice; clipped (docs/audio-features.md §5).
+- Pulse clarity: already 0..1 in practice; clipped (docs/features.md §5).
 - Sub-band flux: heavy-tailed and linear in gain, so `log10(flux + eps)` then a z-score with the
-  training set's mean and standard deviation (docs/audio-features.md §5).
+  training set's mean and standard deviation (docs/features.md §5).
 """
 
 from __future__ import annotations
@@ -57,19 +57,30 @@ def range_margin_m(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
     return np.maximum(OUT_OF_RANGE_FRACTION * span, OUT_OF_RANGE_MIN_M)
 
 
-def fit_feature_norm(features: np.ndarray) -> list[dict]:
+def fit_feature_norm(features: np.ndarray, names=FEATURE_NAMES) -> list[dict]:
     """Fit the per-feature normalisation on raw training features.
 
-    features: (T, 3) raw values in FEATURE_NAMES order. Returns a JSON-able list, one dict per
-    feature, as stored in the model metadata under `feature_norm`.
+    features: (T, F) raw values in `names` order (default the 3 FEATURE_NAMES). pulse_clarity is
+    clipped to [0, 1], the fluxes are log10 z-scored, beat_sin / beat_cos (confidence x sin/cos of the
+    beat phase) are clipped to [-1, 1], already their range: a z-score would stretch the beatless
+    recordings' zeros and the phase circle differently per axis. Returns a JSON-able list, one dict
+    per feature, as stored in the model metadata under `feature_norm`.
     """
-    feats = np.asarray(features, dtype=np.float64).reshape(-1, 3)
-    norm = [{"name": FEATURE_NAMES[0], "kind": "clip", "lo": 0.0, "hi": 1.0}]
-    for col, name in ((1, FEATURE_NAMES[1]), (2, FEATURE_NAMES[2])):
-        logged = np.log10(np.maximum(feats[:, col], 0.0) + FLUX_EPS)
-        std = float(logged.std()) if logged.size else 1.0
-        norm.append({"name": name, "kind": "log10_zscore", "eps": FLUX_EPS,
-                     "mean": float(logged.mean()) if logged.size else 0.0, "std": std if std > 1e-9 else 1.0})
+    names = tuple(names)
+    feats = np.asarray(features, dtype=np.float64).reshape(-1, len(names))
+    norm = []
+    for col, name in enumerate(names):
+        if name == "pulse_clarity":
+            norm.append({"name": name, "kind": "clip", "lo": 0.0, "hi": 1.0})
+        elif name in ("beat_sin", "beat_cos"):
+            norm.append({"name": name, "kind": "clip", "lo": -1.0, "hi": 1.0})
+        elif name in ("flux_low", "flux_high"):
+            logged = np.log10(np.maximum(feats[:, col], 0.0) + FLUX_EPS)
+            std = float(logged.std()) if logged.size else 1.0
+            norm.append({"name": name, "kind": "log10_zscore", "eps": FLUX_EPS,
+                         "mean": float(logged.mean()) if logged.size else 0.0, "std": std if std > 1e-9 else 1.0})
+        else:
+            raise ValueError(f"no normalisation for feature {name!r}")
     return norm
 
 

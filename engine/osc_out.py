@@ -6,7 +6,7 @@ timetag "immediately":
     <prefix>/frame          i      frame index since start
     <prefix>/pose           66 f   22 joints x (x, y, z), joint order of engine.skeleton.JOINTS
     <prefix>/joint/<name>   3 f    one message per joint (22; `joints=False` leaves them out)
-    <prefix>/features       3 f    the raw features the step used
+    <prefix>/features       F f    the raw features the step used (the model's: 3, or 5 with the beat)
 
 Only plain `i` and `f` arguments: liblo, Pd's oscparse and Max reject OSC arrays and blobs.
 The bytes are packed with `struct` (every message here has a fixed size, so the layout is
@@ -99,15 +99,20 @@ class FrameEncoder:
         self._frame_head = osc_string(p + "/frame") + osc_string(",i")
         self._pose_head = osc_string(p + "/pose") + osc_string("," + "f" * N_POSE_FLOATS)
         self._joint_heads = [osc_string(f"{p}/joint/{name}") + osc_string(",fff") for name in joint_names]
-        self._feat_head = osc_string(p + "/features") + osc_string(",fff")
         # Every message has a fixed size, so each element's size prefix is a constant.
         self._frame_el = struct.pack(">i", len(self._frame_head) + 4) + self._frame_head
         self._pose_el = struct.pack(">i", len(self._pose_head) + 4 * N_POSE_FLOATS) + self._pose_head
         self._joint_els = [struct.pack(">i", len(h) + 12) + h for h in self._joint_heads]
-        self._feat_el = struct.pack(">i", len(self._feat_head) + 12) + self._feat_head
         self._pose_struct = struct.Struct(">66f")
-        self._feat_struct = struct.Struct(">3f")
+        self._set_feature_count(3)
         self._buf = np.empty((N_JOINTS, 3), np.float64)
+
+    def _set_feature_count(self, n: int) -> None:
+        """/features carries all the model's features: n floats (3, or 5 with the beat)."""
+        self._n_features = n
+        head = osc_string(self.prefix + "/features") + osc_string("," + "f" * n)
+        self._feat_el = struct.pack(">i", len(head) + 4 * n) + head
+        self._feat_struct = struct.Struct(f">{n}f")
 
     def convert(self, pose_m: np.ndarray) -> np.ndarray:
         """(66,) metres Z-up -> (66,) float64 in the output frame and units."""
@@ -124,7 +129,7 @@ class FrameEncoder:
         return out.reshape(-1)
 
     def bundle(self, frame_index: int, pose_m: np.ndarray, features: np.ndarray) -> bytes:
-        """pose_m (66,) metres, features (3,) raw -> the bundle bytes."""
+        """pose_m (66,) metres, features (F,) raw (the model's, usually 3 or 5) -> the bundle bytes."""
         pose_bytes = self._pose_struct.pack(*self.convert(pose_m).tolist())
         parts = [BUNDLE_HEAD, self._frame_el, struct.pack(">i", int(frame_index) & 0x7FFFFFFF),
                  self._pose_el, pose_bytes]
@@ -132,9 +137,11 @@ class FrameEncoder:
             for j, head in enumerate(self._joint_els):
                 parts.append(head)
                 parts.append(pose_bytes[12 * j:12 * j + 12])
-        f = np.asarray(features, np.float64).reshape(3)
+        f = np.asarray(features, np.float64).reshape(-1)
+        if f.shape[0] != self._n_features:
+            self._set_feature_count(f.shape[0])
         parts.append(self._feat_el)
-        parts.append(self._feat_struct.pack(float(f[0]), float(f[1]), float(f[2])))
+        parts.append(self._feat_struct.pack(*f.tolist()))
         return b"".join(parts)
 
 

@@ -1,4 +1,4 @@
-"""Stateful causal polyphase FIR resampler to the feature core's 44.1 kHz (docs/audio-features.md §4.7).
+"""Stateful causal polyphase FIR resampler to the feature core's 44.1 kHz (docs/features.md §4.7).
 
 One object serves both paths: batch runs `process` once on the whole file, streaming calls it block by
 block, and the outputs are bitwise identical (every output sample is the same fixed-order dot product of

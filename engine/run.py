@@ -4,7 +4,7 @@ Options may also come from `--config FILE.toml` (keys = option names with unders
 `osc_out = ["127.0.0.1:9000"]`, `sigma_temperature = 0.5`); the command line wins over the file.
 
 `--record OUT.npy` writes the emitted poses as OUT.npy, float32 (T, 22, 3) metres, and the
-features the steps used as OUT.features.npy, float32 (T, 3). Both are .npy files whose header is
+features the steps used as OUT.features.npy, float32 (T, F), F the model's feature count (3, or 5 with the beat). Both are .npy files whose header is
 rewritten in place (fixed size, padded) after the frames are appended and flushed, once a
 second and at exit: a file cut off at any moment is still valid with the frames of its last
 header update, and after SIGINT/SIGTERM it holds every emitted frame.
@@ -86,14 +86,14 @@ class NpyAppender:
 
 
 class Recorder:
-    """Poses (T, 22, 3) to OUT.npy and features (T, 3) to OUT.features.npy."""
+    """Poses (T, 22, 3) to OUT.npy and features (T, F) to OUT.features.npy (F: the model's, 3 or 5)."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, n_features: int = 3):
         path = path if path.endswith(".npy") else path + ".npy"
         self.path = path
         self.features_path = path[:-4] + ".features.npy"
         self.poses = NpyAppender(path, (22, 3))
-        self.feats = NpyAppender(self.features_path, (3,))
+        self.feats = NpyAppender(self.features_path, (int(n_features),))
         self._last_flush = time.monotonic()
 
     def append(self, pose, feats) -> None:
@@ -199,8 +199,10 @@ def resolve(args: argparse.Namespace) -> dict:
 
 
 def default_model_path() -> str:
+    """The shipped model: engine/shipped/default.onnx in an installed wheel (setup.py copies
+    models/default.onnx there at build time), else models/default.onnx in a checkout or editable install."""
     here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "models" / "default.onnx", Path(sys.prefix) / "share" / "dancer" / "default.onnx"):
+    for candidate in (here / "shipped" / "default.onnx", here.parent / "models" / "default.onnx"):
         if candidate.is_file():
             return str(candidate)
     raise UsageError("no --model given and models/default.onnx is missing; make one with "
@@ -317,7 +319,7 @@ def main(args: argparse.Namespace) -> int:
             viewer = Viewer(opts["view"], allow=parse_allow(opts["allow"])).start().attach(engine)
             print(f"event=view url={viewer.url}", file=sys.stderr, flush=True)
         if opts["record"]:
-            recorder = engine.recorder = Recorder(opts["record"])
+            recorder = engine.recorder = Recorder(opts["record"], engine.model.n_features)
         if opts["realtime"]:
             from engine.loop import set_realtime
             why = set_realtime()

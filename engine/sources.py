@@ -5,7 +5,7 @@ One small interface:
     src.start()
     src.read_new(t_s) -> ndarray   audio sources: (n, C) float32 samples new since the last call
                                    (t_s = engine clock time; file and noise sources use it to play
-                                   in real time); the `osc` source: (n, 3) feature rows, n 0 or 1
+                                   in real time); the `osc` source: (n, F) feature rows, n 0 or 1
     src.stop()
     src.kind                       "audio" or "features"
     src.sample_rate, src.channels
@@ -158,22 +158,23 @@ class NoiseSource(Source):
 
 
 class OscFeatureSource(Source):
-    """Features arrive as /dancer/features fff; the newest since the last tick is used."""
+    """Features arrive as /dancer/features with the model's F floats; the newest since the last tick is used."""
 
     kind = "features"
 
-    def __init__(self):
+    def __init__(self, n_features: int = 3):
         super().__init__()
+        self.n_features = int(n_features)  # the engine sets it to the model's count
         self._newest = None
         self.stats["received"] = 0
 
     def set(self, features) -> None:
-        self._newest = np.asarray(features, np.float64).reshape(1, 3)
+        self._newest = np.asarray(features, np.float64).reshape(1, self.n_features)
         self.stats["received"] += 1
 
     def read_new(self, t_s: float) -> np.ndarray:
         out, self._newest = self._newest, None
-        return np.zeros((0, 3)) if out is None else out
+        return np.zeros((0, self.n_features)) if out is None else out
 
 
 class MicSource(Source):

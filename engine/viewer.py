@@ -18,14 +18,21 @@ engine's frame thread never waits on it:
   "/dancer/status", "args": [frame, fps, mode, temperature, sigma_temperature, overruns]}`, and
   after every accepted change all clients get `{"type": "state", ...}`.
 
-Binary frame message, little-endian float64 (FRAME_FLOATS = 77):
+Binary frame message, little-endian float64, HEADER_FLOATS + F + 66 values (F the model's feature
+count, in the hello message's `features`; FRAME_FLOATS = 80 for a 3-feature model):
   [0] frame index, [1] engine fps, [2] step ms of the previous frame, [3] temperature,
   [4] sigma_temperature, [5] overruns, [6] paused (0/1), [7] mode (0 follow, 1 generate),
-  [8:11] raw features, [11:77] pose, metres, Z up, joint order of the contract.
+  [8] beat tempo (BPM), [9] beat phase (rad, 0 on a beat), [10] beat confidence (0..1) of the
+  feature stream's beat tracker (0, -1, 0 when it does not run: the model hears no beat),
+  [11:11+F] raw features, then the pose, metres, Z up, joint order of the contract.
 
 Access: bound to 127.0.0.1 unless told; a non-loopback bind needs `allow` (the OSC control
 port's rule, engine.control.parse_allow); connections from outside the allow-list get 403, and a
-WebSocket whose Origin is not this server's own page gets 403 (no cross-site control).
+WebSocket whose Origin is not this server's own page gets 403 (no cross-site control). Every
+request's Host header must name this server (DNS rebinding: a page whose name re-binds to
+127.0.0.1 is same-origin with itself, so the Origin check alone lets it in): the bound address,
+localhost, 127.0.0.1, [::1], the name given in --view, or an address inside the allow-list,
+with this server's port; anything else gets 403.
 """
 
 from __future__ import annotations
@@ -46,8 +53,9 @@ from engine.errors import UsageError
 DEFAULT_VIEW = "127.0.0.1:8030"
 WEB_DIR = Path(__file__).resolve().parent / "web"
 WS_PATH = "/ws"
-FRAME_FLOATS = 77  # 11 header/feature values + 66 pose coordinates
-HEADER_FLOATS = 8
+HEADER_FLOATS = 11  # 8 engine values + the beat's tempo, phase, confidence
+FRAME_FLOATS = HEADER_FLOATS + 3 + 66  # for a 3-feature model: header, features, 66 pose coordinates
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")  # Host names always accepted (with our port)
 PENDING_FRAMES = 8  # frames handed over but not yet fanned out (the loop keeps up in practice)
 CLIENT_QUEUE_FRAMES = 60  # 2 s of frames: a client this far behind is dropped
 MAX_CLIENTS = 32
@@ -93,6 +101,7 @@ class Viewer:
         self.listen = listen
         ip, self.port = _host_ip(listen)
         self.host = ip
+        self.listen_name = listen.rsplit(":", 1)[0].strip("[]").lower()  # the name given in --view
         self.allow = list(allow or [])
         if not ipaddress.ip_address(ip).is_loopback and not self.allow:
             raise UsageError(f"--view {listen}: a non-loopback address needs --allow CIDR[,CIDR]")
@@ -106,7 +115,7 @@ class Viewer:
         self._pending: collections.deque = collections.deque(maxlen=PENDING_FRAMES)
         self._wake_pending = False
         self._control: collections.deque = collections.deque(maxlen=CONTROL_QUEUE)
-        self._buf = np.zeros(FRAME_FLOATS, "<f8")
+        self._buf = np.zeros(FRAME_FLOATS, "<f8")  # resized to the model's feature count on the first frame
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._stop: asyncio.Event | None = None
@@ -151,9 +160,12 @@ class Viewer:
     # ----- the frame thread -------------------------------------------------------------------
 
     def on_frame(self, engine, index: int, pose, features) -> None:
-        """Engine listener: pose (66,) metres, features (3,) raw. Never blocks."""
+        """Engine listener: pose (66,) metres, features (F,) raw (the model's). Never blocks."""
         if not self._clients:
             return
+        n_feat = len(features)
+        if self._buf.shape[0] != HEADER_FLOATS + n_feat + 66:
+            self._buf = np.zeros(HEADER_FLOATS + n_feat + 66, "<f8")
         buf = self._buf
         n = engine.frame
         buf[0] = index
@@ -164,8 +176,11 @@ class Viewer:
         buf[5] = engine.clock.overruns
         buf[6] = 1.0 if engine.paused else 0.0
         buf[7] = MODE_CODES.get(engine.mode, -1.0)
-        buf[8:11] = features
-        buf[11:] = pose
+        stream = getattr(engine, "feature_stream", None)
+        beat = stream.beat_now if stream is not None and stream.beat else None
+        buf[8:11] = beat if beat is not None else (0.0, -1.0, 0.0)
+        buf[HEADER_FLOATS:HEADER_FLOATS + n_feat] = features
+        buf[HEADER_FLOATS + n_feat:] = pose
         self._pending.append(buf.tobytes())
         self.stats["frames"] += 1
         # No wake-up here: waking the loop is a syscall that drops the GIL, and the asyncio
@@ -244,6 +259,27 @@ class Viewer:
             return False
         return any(ip in net for net in self.allow)
 
+    def host_allowed(self, host: str | None) -> bool:
+        """A request's Host header names this server: loopback names, the bound address, the --view
+        name or an allow-listed address, with this server's port (DNS rebinding defence)."""
+        if not host or self.address is None:
+            return False
+        host = host.strip().lower()
+        if host.startswith("["):  # [v6]:port
+            name, _, rest = host[1:].partition("]")
+            port = rest[1:] if rest.startswith(":") else ""
+        else:
+            name, _, port = host.rpartition(":") if ":" in host else (host, "", "")
+        if port != str(self.address[1]):
+            return False
+        if name in LOOPBACK_NAMES or name == self.address[0] or name == self.listen_name:
+            return True
+        try:
+            ip = ipaddress.ip_address(name)
+        except ValueError:
+            return False
+        return any(ip in net for net in self.allow)
+
     def _process_request(self, connection, request):
         from websockets.datastructures import Headers
         from websockets.http11 import Response
@@ -256,6 +292,9 @@ class Viewer:
         if not self._allowed(connection.remote_address):
             self.stats["denied"] += 1
             return respond(403, "Forbidden", b"not in the --allow list\n")
+        if not self.host_allowed(request.headers.get("Host")):
+            self.stats["denied"] += 1
+            return respond(403, "Forbidden", b"unknown Host: this viewer answers to its own address only\n")
         path = request.path.split("?", 1)[0]
         if path == WS_PATH:
             origin = request.headers.get("Origin")
@@ -312,7 +351,7 @@ class Viewer:
         sock = ws.transport.get_extra_info("socket") if ws.transport is not None else None
         if sock is not None:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
-        hello = hello_message()
+        hello = hello_message(self._engine)
         if self._engine is not None:
             hello["state"] = state_message(self._engine)
         await ws.send(json.dumps(hello))
@@ -380,9 +419,12 @@ def state_message(engine) -> dict:
             "temperature": float(engine.temperature), "sigma_temperature": float(engine.sigma_temperature)}
 
 
-def hello_message() -> dict:
+def hello_message(engine=None) -> dict:
+    """The page's first message: skeleton, the model's feature names, the frame layout."""
     from engine.features import FEATURE_NAMES
     from engine.skeleton import BONES, JOINTS
+    model = getattr(engine, "model", None)
+    names = list(getattr(model, "features", None) or FEATURE_NAMES)
     return {"type": "hello", "joints": list(JOINTS), "bones": [list(map(int, b)) for b in BONES],
-            "features": list(FEATURE_NAMES), "frame_floats": FRAME_FLOATS, "header_floats": HEADER_FLOATS,
+            "features": names, "frame_floats": HEADER_FLOATS + len(names) + 66, "header_floats": HEADER_FLOATS,
             "modes": list(MODE_CODES)}

@@ -7,7 +7,9 @@
 
 `load_dataset(DIR)` reads it: per recording the motion and the raw audio features aligned to motion
 frames, `engine.features.align_to_frames(engine.features.extract(audio, sr), T)` (T, 3), cached in
-DIR/features/ID.npy next to a key (audio file name, size, mtime, T) that marks it stale.
+DIR/features/ID.npy next to a key (audio file name, size, mtime, T) that marks it stale; another
+feature set (`load_dataset(DIR, features=names)`, e.g. with the beat: (T, 5)) is cached in
+DIR/features/ID.<name+name+...>.npy, its key naming the features.
 `fit_norms(train recordings)` fits the normalisation of engine/normalise.py on the training split;
 `SequenceDataset` serves overlapping training windows.
 """
@@ -15,12 +17,12 @@ DIR/features/ID.npy next to a key (audio file name, size, mtime, T) that marks i
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from engine import normalise
 from engine.errors import UsageError
@@ -71,6 +73,7 @@ class Dataset:
     joints: list[str]
     recordings: list[Recording]
     manifest: dict = field(repr=False, default_factory=dict)
+    feature_names: tuple = normalise.FEATURE_NAMES  # the columns of every recording's features
 
     def split(self, name: str) -> list[Recording]:
         return [r for r in self.recordings if r.split == name]
@@ -134,30 +137,38 @@ def _audio_key(audio_path: Path, n_frames: int) -> dict:
     return {"audio": audio_path.name, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "n_frames": n_frames}
 
 
-def _compute_features(audio_path: Path, n_frames: int, raw_cache: dict) -> np.ndarray:
-    """(n_frames, 3) raw features aligned to motion frames; one extraction per audio file per load."""
+def _compute_features(audio_path: Path, n_frames: int, raw_cache: dict, names=normalise.FEATURE_NAMES) -> np.ndarray:
+    """(n_frames, F) raw features `names` aligned to motion frames, computed by the engine's own
+    code (engine.features.extract); one extraction per audio file per load."""
     from engine import audio_io, features  # lazy: a warm cache needs neither (nor numba's compile)
 
     if audio_path not in raw_cache:
         audio, sample_rate = audio_io.load_audio(str(audio_path))
-        raw_cache[audio_path] = features.extract(audio, sample_rate)
+        raw_cache[audio_path] = features.extract(audio, sample_rate, names=names)
     return np.asarray(features.align_to_frames(raw_cache[audio_path], n_frames), dtype=np.float64)
 
 
-def _features_for(root: Path, rec_id: str, audio_path: Path, n_frames: int, raw_cache: dict) -> np.ndarray:
+def _features_for(root: Path, rec_id: str, audio_path: Path, n_frames: int, raw_cache: dict,
+                  names=normalise.FEATURE_NAMES) -> np.ndarray:
     if not audio_path.is_file():
         raise UsageError(f"{audio_path}: audio file of recording {rec_id!r} is missing")
-    cache = root / CACHE_DIR / f"{rec_id}.npy"
+    names = tuple(names)
+    # one cache file per feature set: the 3 features keep ID.npy, another set gets ID.<names>.npy,
+    # and its key names the features, so 3- and 5-feature runs on one dataset never read each other's
+    stem = rec_id if names == normalise.FEATURE_NAMES else f"{rec_id}.{'+'.join(names)}"
+    cache = root / CACHE_DIR / f"{stem}.npy"
     key_path = cache.with_suffix(".json")
     key = _audio_key(audio_path, n_frames)
+    if names != normalise.FEATURE_NAMES:
+        key["features"] = list(names)
     try:
         if cache.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == key:
             cached = np.load(cache, allow_pickle=False)
-            if cached.shape == (n_frames, 3):
+            if cached.shape == (n_frames, len(names)):
                 return cached.astype(np.float64, copy=False)
     except (OSError, ValueError):
         pass  # a damaged cache is recomputed
-    feats = _compute_features(audio_path, n_frames, raw_cache)
+    feats = _compute_features(audio_path, n_frames, raw_cache, names)
     try:
         cache.parent.mkdir(exist_ok=True)
         tmp = cache.with_suffix(f".{os.getpid()}.tmp.npy")
@@ -169,8 +180,9 @@ def _features_for(root: Path, rec_id: str, audio_path: Path, n_frames: int, raw_
     return feats
 
 
-def load_dataset(path: str | os.PathLike, progress: bool = False) -> Dataset:
-    """Read DIR (see the module docstring). UsageError, one line naming the file, when unusable."""
+def load_dataset(path: str | os.PathLike, progress: bool = False, features=normalise.FEATURE_NAMES) -> Dataset:
+    """Read DIR (see the module docstring). UsageError, one line naming the file, when unusable.
+    features: the feature names to compute (engine.features.ALL_FEATURE_NAMES holds the known ones)."""
     root = Path(path)
     manifest = _read_manifest(root)
     recordings: list[Recording] = []
@@ -184,23 +196,30 @@ def load_dataset(path: str | os.PathLike, progress: bool = False) -> Dataset:
         rec_id = str(rec["id"])
         motion = _load_motion(root / rec["motion"], rec_id)
         audio_path = root / rec["audio"]
-        feats = _features_for(root, rec_id, audio_path, motion.shape[0], raw_cache)
+        feats = _features_for(root, rec_id, audio_path, motion.shape[0], raw_cache, features)
         recordings.append(Recording(rec_id, motion, feats, str(rec["dancer"]), str(rec["stimulus"]),
                                     rec["split"], audio_path))
     return Dataset(root, str(manifest.get("id", root.name)), int(manifest["fps"]), list(manifest["joints"]),
-                   recordings, manifest)
+                   recordings, manifest, tuple(features))
 
 
-def fit_norms(train: list[Recording]) -> Norms:
-    """Fit pose min-max and feature normalisation on the training recordings only."""
+def fit_norms(train: list[Recording], features=normalise.FEATURE_NAMES, yaw_augment: bool = False) -> Norms:
+    """Fit pose min-max and feature normalisation (of the feature names `features`) on the training
+    recordings only. yaw_augment: the pose range of every heading (export.augment.yaw_range), for
+    training on windows rotated about the vertical."""
     if not train:
         raise UsageError("the dataset has no recordings with split 'train'")
-    pose_min, pose_max = normalise.fit_pose_norm(np.concatenate([r.motion.reshape(-1, 66) for r in train]))
-    feature_norm = normalise.fit_feature_norm(np.concatenate([r.features for r in train]))
+    poses = np.concatenate([r.motion.reshape(-1, 66) for r in train])
+    if yaw_augment:
+        from export.augment import yaw_range
+        pose_min, pose_max = yaw_range(poses)
+    else:
+        pose_min, pose_max = normalise.fit_pose_norm(poses)
+    feature_norm = normalise.fit_feature_norm(np.concatenate([r.features for r in train]), features)
     return Norms(pose_min, pose_max, feature_norm)
 
 
-class SequenceDataset(torch.utils.data.Dataset):
+class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is imported here only when used
     """Overlapping windows of `seq_len` frames, every `stride` frames, from each recording.
 
     Item i -> (input (seq_len, 69) float32, target (seq_len, 66) float32): the input row t is the
@@ -214,13 +233,21 @@ class SequenceDataset(torch.utils.data.Dataset):
     the DataLoader stacks a batch).
     """
 
-    def __init__(self, recordings: list[Recording], seq_len: int = 300, stride: int = 1, norms: Norms | None = None):
+    def __init__(self, recordings: list[Recording], seq_len: int = 300, stride: int = 1, norms: Norms | None = None,
+                 yaw_augment: bool = False):
         if seq_len < 1 or stride < 1:
             raise UsageError(f"seq_len ({seq_len}) and stride ({stride}) must be at least 1")
         if norms is None:
             raise ValueError("SequenceDataset needs the norms fitted on the training split")
+        import torch  # lazy: `dancer dataset` reads and checks folders without the training extra
+
         self.seq_len, self.stride = seq_len, stride
         self.frames = [torch.from_numpy(norms.frames(r.motion, r.features)) for r in recordings]
+        # yaw_augment: each item is its window rotated about the vertical by an angle drawn
+        # uniformly from torch's global generator (export/augment.py), so the poses are kept in metres
+        self.yaw_augment = bool(yaw_augment)
+        self.norms = norms
+        self.metres = [torch.from_numpy(r.motion.reshape(-1, 66).astype(np.float32)) for r in recordings] if yaw_augment else None
         self.ids = [r.id for r in recordings]
         self.index: list[tuple[int, int]] = []
         for i, frames in enumerate(self.frames):
@@ -229,9 +256,20 @@ class SequenceDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.index)
 
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def __getitem__(self, i: int) -> tuple["torch.Tensor", "torch.Tensor"]:
         rec, start = self.index[i]
         frames = self.frames[rec]
+        if self.yaw_augment:
+            import torch
+
+            from export.augment import rotate_yaw
+            theta = float(torch.rand(()) * 2 * math.pi - math.pi)
+            poses = rotate_yaw(self.metres[rec][start:start + self.seq_len + 1], theta)
+            lo = torch.as_tensor(self.norms.pose_min, dtype=torch.float32)
+            span = torch.as_tensor(np.maximum(self.norms.pose_max - self.norms.pose_min, normalise.MIN_SPAN_M), dtype=torch.float32)
+            units = (poses - lo) / span
+            x = torch.cat([units[:-1], frames[start:start + self.seq_len, 66:]], dim=1)
+            return x, units[1:]
         return frames[start:start + self.seq_len], frames[start + 1:start + self.seq_len + 1, :66]
 
 

@@ -49,6 +49,7 @@ EXPLODE_M = 3.0  # metres from the root: no joint of a root-centred body is this
 FREEZE_FRACTION = 0.1  # a window slower than this fraction of the real mean speed is frozen
 EXPLODE_SPEED_FACTOR = 5.0  # a window faster than this multiple of the real mean speed explodes
 STABILITY_WINDOW_S = 10.0  # seconds per stability window
+COLLAPSED_MAX_FRACTION = 0.01  # a stable run breaks the body-plausibility rule in at most 1 % of its frames
 
 
 def _motion(motion: np.ndarray) -> np.ndarray:
@@ -285,14 +286,17 @@ def mean_joint_error_m(pred_m: np.ndarray, true_m: np.ndarray) -> float:
 # --- free-running stability ----------------------------------------------------------------------
 
 def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, reference_speed_mps: float,
-              fps: float = FPS, window_s: float = STABILITY_WINDOW_S) -> dict:
+              fps: float = FPS, window_s: float = STABILITY_WINDOW_S, body_bounds=None) -> dict:
     """Does a long free run stay a body? motion (T, 22, 3) metres.
 
     in range: every coordinate within the training range widened by the engine's divergence margin
     (engine.normalise.range_margin_m: half its span, at least 20 cm);
     frozen: a window's mean joint speed below FREEZE_FRACTION of the real mean speed;
     exploded: any non-finite value, a joint beyond EXPLODE_M, or a window faster than
-    EXPLODE_SPEED_FACTOR times the real mean speed.
+    EXPLODE_SPEED_FACTOR times the real mean speed;
+    collapsed: frames whose body shape breaks the plausibility rule (engine.plausibility, with
+    `body_bounds` from engine.plausibility.limits; 0 when None).
+    stable: finite, in range >= 99 % of frames, collapsed <= COLLAPSED_MAX_FRACTION, never frozen or exploded.
     """
     m = _motion(motion)
     flat = m.reshape(len(m), 66)
@@ -309,6 +313,10 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
     fast = window_speed > EXPLODE_SPEED_FACTOR * reference_speed_mps
     max_abs = float(np.abs(safe).max())
     exploded = (not finite) or max_abs > EXPLODE_M or bool(fast.any())
+    collapsed = 0.0
+    if body_bounds is not None:
+        from engine.plausibility import plausible
+        collapsed = float(1.0 - plausible(flat, body_bounds).mean())
     return {
         "seconds": len(m) / fps,
         "finite": finite,
@@ -317,7 +325,9 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
         "window_speed_mps": [float(s) for s in window_speed],
         "frozen_windows": int(frozen.sum()),
         "exploded": bool(exploded),
-        "stable": bool(finite and in_range.mean() >= 0.99 and not frozen.any() and not exploded),
+        "collapsed_fraction": collapsed,
+        "stable": bool(finite and in_range.mean() >= 0.99 and collapsed <= COLLAPSED_MAX_FRACTION
+                       and not frozen.any() and not exploded),
     }
 
 

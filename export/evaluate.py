@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import UsageError
-from engine.loop import ResetGlide, good_rows, margin_units
+from engine.loop import ResetGlide, good_output, margin_units
 from engine.normalise import pose_to_unit
 from export import eval_measures as em
 
@@ -42,7 +42,10 @@ MIN_SECONDS = 3.0  # seconds: the prime plus a second of scored frames
 MAX_SEEDS = 64
 PRIME_S = 2.0  # seconds of follow before `generate` feeds back its own samples
 SCORE_FROM_S = 1.0  # seconds: NLL and motion measures start here (the LSTM starts from zeros)
-NLL_BLOCK_S = 10.0  # seconds per block for the spread of NLL within recordings
+# Seconds per block for the spread of NLL within recordings, and the independent units of the
+# listening verdict: a dance's NLL is correlated over seconds (phrases, tempo), so 10 s blocks
+# understated the standard error; blocks of 20 s or more are close to independent.
+NLL_BLOCK_S = 20.0
 STABILITY_S = 600.0  # seconds of free-running `generate` for the stability measure
 STABILITY_SEEDS = 3  # free runs per condition (the first test recording primes them)
 BEAT_PC_MIN = 0.3  # a tempo-grid beat counts as a music beat where pulse clarity is at least this
@@ -53,7 +56,8 @@ BASE_SEED = 0
 
 
 def _stimulus_features(dataset, name: str, n_frames: int) -> np.ndarray:
-    """Raw aligned features (n_frames, 3) of a named stimulus: its wav in the dataset, else synthesised."""
+    """Raw aligned features (n_frames, F) of a named stimulus: its wav in the dataset, else synthesised.
+    F and the columns are the dataset's loaded feature set (the model's: `dataset.feature_names`)."""
     from engine.audio_io import load_audio
     from engine.features import align_to_frames, extract
 
@@ -65,18 +69,55 @@ def _stimulus_features(dataset, name: str, n_frames: int) -> np.ndarray:
         from engine.music import SAMPLE_RATE, make_stimulus
 
         audio, sr = make_stimulus(name, n_frames / FPS + 1.0), SAMPLE_RATE
-    feats = extract(audio, sr)
+    feats = extract(audio, sr, names=getattr(dataset, "feature_names", None))
     # Longer than the song: loop its features (the music repeats) rather than hold the last row.
     n_song = max(len(feats), 1)
     return align_to_frames(np.resize(feats, (max(n_frames, n_song), feats.shape[1])), n_frames)
 
 
-def condition_features(dataset, recordings, n_frames: int) -> dict[str, np.ndarray]:
-    """{condition: (R, n_frames, 3) raw features}. Own music longer than the recording is looped."""
+def unseen_songs(dataset, recordings, n_frames: int) -> tuple[np.ndarray, list[dict]]:
+    """The `unseen` condition per test recording: (R, n_frames, 3) raw features and where each came from.
+
+    In this order: the manifest's declared held-out song (stimuli.unseen.audio, a file in the
+    folder); else real music from the dataset: the song of the next recording (manifest order,
+    cyclic) whose stimulus this recording was not danced to; else the package's synthesised
+    `unseen` stimulus (engine.music), which the report then says is not real music."""
+    declared = (dataset.manifest.get("stimuli") or {}).get("unseen") or {}
+    if declared.get("audio") and (dataset.path / declared["audio"]).is_file():
+        feats = _stimulus_features(dataset, "unseen", n_frames)
+        what = f"declared held-out song {declared['audio']} (manifest stimuli.unseen" + (
+            f": {declared['description']})" if declared.get("description") else ")")
+        return (np.repeat(feats[None], len(recordings), axis=0),
+                [{"recording": r.id, "kind": "declared", "stimulus": "unseen", "source": what} for r in recordings])
+    everyone = dataset.recordings
+    out, info = [], []
+    for rec in recordings:
+        i = next(k for k, r in enumerate(everyone) if r.id == rec.id)
+        donor = next((everyone[(i + k) % len(everyone)] for k in range(1, len(everyone))
+                      if everyone[(i + k) % len(everyone)].stimulus != rec.stimulus), None)
+        if donor is None:
+            break
+        out.append(np.resize(donor.features, (n_frames, donor.features.shape[1])))  # looped if shorter
+        info.append({"recording": rec.id, "kind": "recording", "stimulus": donor.stimulus,
+                     "source": f"recording {donor.id}'s song ({donor.audio_path.name}, stimulus {donor.stimulus!r})"})
+    else:
+        return np.stack(out), info
+    feats = _stimulus_features(dataset, "unseen", n_frames)
+    return (np.repeat(feats[None], len(recordings), axis=0),
+            [{"recording": r.id, "kind": "synthesised", "stimulus": "unseen",
+              "source": "the package's synthesised 'unseen' stimulus (engine.music), not real music: the dataset "
+                        "declares no held-out song and all its recordings share one song"} for r in recordings])
+
+
+def condition_features(dataset, recordings, n_frames: int, sources: dict | None = None) -> dict[str, np.ndarray]:
+    """{condition: (R, n_frames, 3) raw features}. Own music longer than the recording is looped.
+    `sources`, when given, receives "unseen": unseen_songs' list of where each unseen song came from."""
     own = np.stack([np.resize(r.features, (n_frames, r.features.shape[1])) for r in recordings])
     out = {"own": own}
-    for name in ("unseen", "noise"):
-        out[name] = np.repeat(_stimulus_features(dataset, name, n_frames)[None], len(recordings), axis=0)
+    out["unseen"], unseen_info = unseen_songs(dataset, recordings, n_frames)
+    if sources is not None:
+        sources["unseen"] = unseen_info
+    out["noise"] = np.repeat(_stimulus_features(dataset, "noise", n_frames)[None], len(recordings), axis=0)
     out["silence"] = np.zeros_like(own)  # engine.features.extract of zeros gives [0, 0, 0] rows
     return out
 
@@ -133,7 +174,8 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
 
     guard: the generate rows follow the live engine's bad-output rule (engine/loop.py): a draw that
     is not finite or leaves the divergence margin puts that row's state and pose back where they
-    were right after the prime (counted in `resets`, (Ng,)), and `generate` holds what the engine
+    were right after the prime (counted in `resets`, (Ng,); those that broke the body-plausibility
+    rule also in `collapses`), and `generate` holds what the engine
     would emit (the ResetGlide from the last good pose), not the snapped poses it feeds back.
     guard=False is the bare model, for the stability measure.
 
@@ -164,6 +206,7 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         mean[:, 0] = follow_frames[:, 0, :n_dim]
     gen[:, :P] = gen_prime[:, :T]
     resets = np.zeros(ng, np.int64)
+    collapses = np.zeros(ng, np.int64)  # draws that broke the body-plausibility rule (each also a reset)
     margin = margin_units(model.pose_min, model.pose_max)
     snapshot = None  # (state rows of the generate dancers, their first free pose) once primed
     glide = ResetGlide(ng, model.bone_lengths)
@@ -187,12 +230,14 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         if t + 1 >= P:
             g = draw[n_follow_samples:]
             if guard and ng:
-                bad = ~good_rows(g, margin, sampler.last_bad[n_follow_samples:])
+                good, body_ok = good_output(model, g, margin, sampler.last_bad[n_follow_samples:])
+                bad = ~good
                 if snapshot is None:
                     g[bad] = gen[bad, t]  # the first free pose: the prime's last where it failed
                     snapshot = ([a[nf:].copy() for a in model.state], g.copy())
                 elif bad.any():
                     resets += bad
+                    collapses += ~body_ok
                     state = model.state
                     for array, saved in zip(state, snapshot[0]):
                         array[nf:][bad] = saved[bad]
@@ -205,7 +250,7 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
             else:
                 fed[:, t + 1] = g
                 gen[:, t + 1] = g
-    return {"nll": nll, "mean": mean, "follow": follow, "generate": gen, "resets": resets}
+    return {"nll": nll, "mean": mean, "follow": follow, "generate": gen, "resets": resets, "collapses": collapses}
 
 
 # ----- measures ---------------------------------------------------------------------------------
@@ -301,7 +346,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
     t_start = time.monotonic()
     model_path, out = Path(model_path), Path(out_dir)
     model = DancerModel(model_path, threads=1)
-    dataset = load_dataset(data_dir, progress=progress)
+    dataset = load_dataset(data_dir, progress=progress, features=model.features)  # what the model hears
     test = dataset.split("test")
     if not test:
         raise UsageError(f"{dataset.path / 'manifest.json'}: no recordings with split 'test' to prime from")
@@ -314,7 +359,10 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
 
     # Inputs: real poses (R, T, 66) metres and features per condition (C, R, T, 3).
     real_m = np.stack([r.motion[:T].reshape(T, 66).astype(np.float64) for r in test])
-    feats = condition_features(dataset, test, T)
+    unseen_from: dict = {}
+    feats = condition_features(dataset, test, T, unseen_from)
+    stimulus = {"own": [r.stimulus for r in test], "unseen": [u["stimulus"] for u in unseen_from["unseen"]],
+                "noise": ["noise"] * len(test), "silence": ["silence"] * len(test)}  # whose tempo gives the beats
     frames = np.stack([model.encode(real_m, feats[c]) for c in CONDITIONS])  # (C, R, T, 66 + F)
     units = frames[0, :, :, :66]  # (R, T, 66)
 
@@ -333,9 +381,9 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
     log_jac = em.log_jacobian_m(model.pose_min, model.pose_max)
     span_m = np.maximum(model.pose_max - model.pose_min, 1e-3)
 
-    beats = {c: [music_beats(dataset, test[r].stimulus if c == "own" else c, feats[c][r]) for r in range(R)]
+    beats = {c: [music_beats(dataset, stimulus[c][r], feats[c][r]) for r in range(R)]
              for c in CONDITIONS}
-    beat_period = {c: [60.0 / t if (t := _stimulus_info(dataset, test[r].stimulus if c == "own" else c)
+    beat_period = {c: [60.0 / t if (t := _stimulus_info(dataset, stimulus[c][r])
                                     .get("tempo_bpm")) else None for r in range(R)] for c in CONDITIONS}
 
     # The real recordings: the reference every generated figure is read against.
@@ -363,6 +411,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
             if mode == "generate":
                 minutes = (T - P) / FPS / 60
                 entry["resets_per_min"] = em.spread(run["resets"].reshape(C, R, S)[ci].reshape(-1) / minutes)
+                entry["collapsed_fraction"] = em.spread(run["collapses"].reshape(C, R, S)[ci].reshape(-1) / (T - P))
             if mode == "follow":
                 per_rec = [float(np.nanmean(nll[ci, r, start:])) for r in range(R)]
                 entry["nll"] = em.spread(per_rec)
@@ -388,6 +437,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
         "model_dataset": model.meta.get("dataset", {}).get("id") if isinstance(model.meta.get("dataset"), dict) else None,
         "training": {k: v for k, v in (model.meta.get("training") or {}).items() if k != "metrics"},
         "settings": {"seconds": T / FPS, "seeds": S, "recordings": [r.id for r in test],
+                     "unseen_song": unseen_from["unseen"],
                      "stimuli": [r.stimulus for r in test], "prime_s": PRIME_S, "score_from_s": SCORE_FROM_S,
                      "temperature": temperature, "sigma_temperature": sigma_temperature, "base_seed": seed,
                      "beat_align": {"definition": "AIST++ / Bailando: mean over music beats of exp(-d^2 / 2 sigma^2), "
@@ -405,6 +455,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
         "stability": stability,
         "timing_s": {"rollout": t_rollout},
     }
+    report["headline"] = headline(report)
     metrics = read_metrics(model, model_path, metrics_path)
     report["learning_curve"] = metrics
     report["findings"] = findings(report)
@@ -438,13 +489,45 @@ def stability_run(model, recording, feats: dict, prime_units: np.ndarray, second
         for s in range(seeds):
             u = run["generate"][ci * seeds + s]
             m = model.decode(u).reshape(T, 22, 3)
-            runs.append(em.stability(m[P:], model.pose_min, model.pose_max, real_speed))
+            runs.append(em.stability(m[P:], model.pose_min, model.pose_max, real_speed, body_bounds=model.body_bounds))
         out["conditions"][c] = {"runs": runs, "stable_fraction": float(np.mean([r["stable"] for r in runs])),
-                                "in_range_fraction": em.spread([r["in_range_fraction"] for r in runs])}
+                                "in_range_fraction": em.spread([r["in_range_fraction"] for r in runs]),
+                                "collapsed_fraction": em.spread([r["collapsed_fraction"] for r in runs])}
     return out
 
 
 # ----- findings, pictures, report ---------------------------------------------------------------
+
+
+def _ratio(a, b):
+    return None if a is None or b is None or b == 0 else float(a) / float(b)
+
+
+def headline(report: dict) -> dict:
+    """The closed-loop summary, per condition, of `generate` mode (what `dancer run` does) under
+    the engine's rules: {condition: {resets_per_min, collapsed_fraction, fid_k, fid_k_ratio,
+    hand_speed_ratio, body_speed_ratio, coupling_ratio: {key: generated r / dataset r},
+    beat_align, beat_align_offbeat, stable_runs: "k/n" (the bare model's long free run)}}.
+    Ratios are against the recordings (speeds, FID_k of training vs test recordings) and the
+    dataset's documented couplings; None where undefined (no beats, no coupling, silence)."""
+    res, ref = report["conditions"], report["reference"]
+    st = report.get("stability") or {"conditions": {}}
+    out = {}
+    for c in CONDITIONS:
+        g = res[c]["generate"]
+        row = {"resets_per_min": _m(g.get("resets_per_min")), "collapsed_fraction": _m(g.get("collapsed_fraction")),
+               "fid_k": _m(g.get("fid_k")), "fid_k_ratio": _ratio(_m(g.get("fid_k")), _m(ref.get("fid_k"))),
+               "hand_speed_ratio": _ratio(_m(g.get("speed_hands_mps")), _m(ref.get("speed_hands_mps"))),
+               "body_speed_ratio": _ratio(_m(g.get("speed_body_mps")), _m(ref.get("speed_body_mps"))),
+               "coupling_ratio": {}, "beat_align": _m(g.get("beat_align")),
+               "beat_align_offbeat": _m(g.get("beat_align_offbeat"))}
+        for cp in report["couplings"]:
+            key = f"r_{cp['measure']}~{cp['feature']}"
+            row["coupling_ratio"][key] = _ratio(_m(g.get(key)), _true_r(cp))
+        runs = (st["conditions"].get(c) or {}).get("runs")
+        row["stable_runs"] = f"{sum(r['stable'] for r in runs)}/{len(runs)}" if runs else None
+        out[c] = row
+    return out
 
 
 def _true_r(coupling: dict) -> float | None:
@@ -455,6 +538,14 @@ def _true_r(coupling: dict) -> float | None:
 
 def _m(entry, key="mean"):
     return None if entry is None else entry.get(key)
+
+
+def listening_shown(gap: dict) -> bool:
+    """The listening verdict from a spread of NLL gaps (other audio - own music) over independent
+    units (blocks of NLL_BLOCK_S >= 20 s): shown only when the mean gap exceeds 2 standard errors
+    over at least two units; one unit has no standard error, so it shows nothing."""
+    mean, sem, n = gap.get("mean"), gap.get("sem"), gap.get("n") or 0
+    return mean is not None and n >= 2 and mean > 2 * (sem or 0.0)
 
 
 def findings(report: dict) -> list[str]:
@@ -473,10 +564,15 @@ def findings(report: dict) -> list[str]:
         mean, sem, n = gap.get("mean"), gap.get("sem"), gap.get("n")
         if mean is None:
             continue
-        listens = mean > 2 * (sem or 0.0) and mean > 0
+        listens = listening_shown(gap)
+        where = ""
+        if c == "unseen":
+            srcs = sorted({u["source"] for u in report["settings"].get("unseen_song") or []})
+            where = f" [unseen song: {'; '.join(srcs)}]" if srcs else ""
         lines.append(f"NLL gap {CONDITION_LABELS[c]} - own music: {mean:+.2f} ± {sem:.2f} nats/frame (s.e. over {n} "
-                     f"blocks of {NLL_BLOCK_S:g} s): " + ("own music is more likely — evidence of listening." if listens else
-                     "within the noise or reversed — no evidence that the model uses this difference in the audio."))
+                     f"blocks of {NLL_BLOCK_S:g} s){where}: " + (
+                         "own music is more likely — evidence of listening." if listens else
+                         "listening not shown (the gap is within 2 standard errors, reversed, or from one block)."))
     for c in report["couplings"]:
         key = f"r_{c['measure']}~{c['feature']}"
         gen = _m(res["own"]["generate"].get(key))
@@ -512,7 +608,7 @@ def findings(report: dict) -> list[str]:
     resets = {c: _m(res[c]["generate"].get("resets_per_min")) for c in CONDITIONS}
     if resets["own"] is not None:
         lines.append("Generate mode runs under the live engine's bad-output rule (state and pose back to the prime "
-                     "snapshot when a draw leaves the range): resets per minute " +
+                     "snapshot when a draw leaves the range or its body shape leaves the training set's): resets per minute " +
                      ", ".join(f"{CONDITION_LABELS[c]} {v:.1f}" for c, v in resets.items() if v is not None) + ".")
     st = report.get("stability")
     if st:
@@ -619,6 +715,7 @@ def report_markdown(report: dict) -> str:
              f"Values are mean ± std over recordings × seeds (NLL: over recordings; follow-mode NLL has no seed).", "",
              "## Findings", ""]
     lines += [f"- {f}" for f in report["findings"]] + [""]
+    lines += headline_markdown(report)
     lines += ["## Likelihood (follow mode)", "",
               "| predictor | NLL (nats/frame, units) | NLL (metres) | mean joint error (mm) | gap to own music (blocks) |",
               "|---|---|---|---|---|"]
@@ -649,11 +746,13 @@ def report_markdown(report: dict) -> str:
     if report.get("stability"):
         s = report["stability"]
         lines += [f"## Free running ({s['seconds'] / 60:.1f} min, {s['seeds']} seeds, primed by {s['prime_recording']})", "",
-                  "| condition | stable runs | in range | frozen windows | exploded | max |coord| (m) |", "|---|---|---|---|---|---|"]
+                  "| condition | stable runs | in range | collapsed | frozen windows | exploded | max |coord| (m) |",
+                  "|---|---|---|---|---|---|---|"]
         for c, v in s["conditions"].items():
             runs = v["runs"]
             lines.append(f"| {CONDITION_LABELS[c]} | {sum(r['stable'] for r in runs)}/{len(runs)} | "
-                         f"{_fmt(v['in_range_fraction'], 3)} | {sum(r['frozen_windows'] for r in runs)} | "
+                         f"{_fmt(v['in_range_fraction'], 3)} | {_fmt(v.get('collapsed_fraction'), 3)} | "
+                         f"{sum(r['frozen_windows'] for r in runs)} | "
                          f"{sum(r['exploded'] for r in runs)} | {max(r['max_abs_m'] for r in runs):.2f} |")
         lines.append("")
     lines += ["## Pictures", ""]
@@ -663,6 +762,41 @@ def report_markdown(report: dict) -> str:
         lines.append("(no training metrics found: pass --metrics RUN_DIR/metrics.csv for learning curves)")
     lines += ["", f"Took {report['timing_s']['total']:.0f} s (rollout {report['timing_s']['rollout']:.0f} s).", ""]
     return "\n".join(lines)
+
+
+def headline_markdown(report: dict) -> list[str]:
+    """The headline table (see `headline`) as markdown lines."""
+    head = report.get("headline")
+    if not head:
+        return []
+    keys = [f"r_{cp['measure']}~{cp['feature']}" for cp in report["couplings"]]
+    st = report.get("stability")
+
+    def num(v, digits=2):
+        return "–" if v is None else f"{v:.{digits}f}"
+
+    rows = [("resets per minute", lambda h: num(h["resets_per_min"])),
+            ("collapsed fraction", lambda h: num(h["collapsed_fraction"], 3)),
+            ("FID_k (× recordings')", lambda h: "–" if h["fid_k"] is None else
+             f"{h['fid_k']:.1f} (×{h['fid_k_ratio']:.1f})" if h["fid_k_ratio"] is not None else f"{h['fid_k']:.1f}"),
+            ("hand speed ÷ recordings'", lambda h: num(h["hand_speed_ratio"])),
+            ("body speed ÷ recordings'", lambda h: num(h["body_speed_ratio"]))]
+    rows += [(f"{k[2:]} r ÷ dataset's", (lambda key: lambda h: num(h["coupling_ratio"].get(key)))(k)) for k in keys]
+    rows += [("beat alignment (beat / half-beat grid)", lambda h: "–" if h["beat_align"] is None else
+              f"{h['beat_align']:.2f} / {num(h['beat_align_offbeat'])}")]
+    if st:
+        rows.append((f"bare model, {st['seconds'] / 60:.0f} min free run: stable runs", lambda h: h["stable_runs"] or "–"))
+    lines = ["## Headline: free-running `generate` mode under the engine's rules", "",
+             "| measure | " + " | ".join(CONDITION_LABELS[c] for c in CONDITIONS) + " |",
+             "|---|" + "---|" * len(CONDITIONS)]
+    for label, fn in rows:
+        lines.append(f"| {label} | " + " | ".join(fn(head[c]) for c in CONDITIONS) + " |")
+    ref = report["reference"]
+    lines += ["", f"Recordings: FID_k {num(_m(ref.get('fid_k')), 1)} (training vs test recordings), hand speed "
+              f"{num(_m(ref.get('speed_hands_mps')))} m/s, body speed {num(_m(ref.get('speed_body_mps')))} m/s, beat alignment "
+              f"{num(_m(ref.get('beat_align')))} / {num(_m(ref.get('beat_align_offbeat')))}. A coupling ratio is the generated "
+              "motion's r with the features it heard over the dataset's documented r (1 = reproduced).", ""]
+    return lines
 
 
 def _jsonable(value):

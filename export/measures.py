@@ -23,8 +23,8 @@ import numpy as np
 from engine.skeleton import FOOT_JOINTS, INDEX, N_JOINTS, ROOT
 
 SMOOTH_S = 1.0  # seconds: moving-mean window of a measure before correlating
-FLUX_EPS = 1e-4  # log10 floor for flux features (docs/audio-features.md §5)
-VALID_FROM_FRAME = 152  # first frame whose 5 s feature window lies after t = 0 (audio-features.md §3.3)
+FLUX_EPS = 1e-4  # log10 floor for flux features (docs/features.md §5)
+VALID_FROM_FRAME = 152  # first frame whose 5 s feature window lies after t = 0 (docs/features.md §3.3)
 FEATURE_INDEX = {"pulse_clarity": 0, "flux_low": 1, "flux_high": 2}
 
 MEASURE_JOINTS: dict[str, tuple[str, ...]] = {

@@ -92,7 +92,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         lines += [f"| {r['epoch']} | {_fmt(r.get('train_nll'), 2)} | {_fmt(r.get('val_nll'), 2)} | "
                   f"{_fmt(r.get('val_nll_shuffled_audio'), 2)} | {_fmt(r.get('seconds'), 0)} |" for r in rows]
         lines += ["", "A shuffled-audio NLL equal to the val NLL means the model's next-pose prediction does not "
-                      "use the audio (docs: ../shared/docs/making-audio-matter.md)."]
+                      "use the audio (docs/audio-matters.md)."]
     lines += [
         "",
         "## Reproduce",

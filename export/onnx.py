@@ -114,12 +114,13 @@ def _joint_names() -> list[str]:
 
 
 def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, ...] | None = None,
-                      mixtures: int | None = None, residual: bool = False) -> dict:
+                      mixtures: int | None = None, residual: bool = False, beat: bool = False) -> dict:
     """A checkpoint dict of the train.py form with random weights, for tests and benchmarks.
 
     residual: the head's mean relative to the input pose (export/model.py). Off by default: with
     random weights an absolute head gives a model that wanders over the whole training range, which
     is what the engine's tests are calibrated on; the trained small preset is residual.
+    beat: a 5-feature model (engine.features.ALL_FEATURE_NAMES: the 3, then beat_sin, beat_cos).
 
     pose_min/max: the rest pose +- 0.4 m per coordinate (the root's own span stays tiny, as a
     root-centred dataset gives); feature_norm fitted on plausible raw features; a PRIME_FRAMES prime
@@ -135,6 +136,8 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
         cfg = dataclasses.replace(cfg, hidden=tuple(hidden))
     if mixtures is not None:
         cfg = dataclasses.replace(cfg, mixtures=int(mixtures))
+    names = list(FEATURE_NAMES) + (["beat_sin", "beat_cos"] if beat else [])
+    cfg = dataclasses.replace(cfg, n_inputs=POSE_DIM + len(names))
     torch.manual_seed(seed)
     model = MDRNN(cfg)
     rng = np.random.default_rng(seed)
@@ -153,13 +156,16 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
     features = np.stack([np.clip(pulse, 0, 1), 0.02 * (1.2 + np.sin(2 * np.pi * 2.0 * t)),
                          0.005 * (1.1 + np.cos(2 * np.pi * 4.0 * t))], axis=1)
     train_like = np.stack([rng.uniform(0, 1, 5000), rng.lognormal(-4, 1, 5000), rng.lognormal(-5.5, 1, 5000)], 1)
+    if beat:  # a 2 Hz beat, confidence 0.8
+        features = np.concatenate([features, 0.8 * np.stack([np.sin(4 * np.pi * t), np.cos(4 * np.pi * t)], 1)], 1)
+        train_like = np.concatenate([train_like, rng.uniform(-1, 1, (5000, 2))], 1)
     return {
         "config": dataclasses.asdict(cfg),
         "model": model.state_dict(),
         "epoch": 0, "step": 0, "best_val_nll": float("nan"),
         "pose_min": list(map(float, rest - margin)), "pose_max": list(map(float, rest + margin)),
-        "feature_norm": fit_feature_norm(train_like),
-        "features": list(FEATURE_NAMES), "fps": FPS, "sample_rate": SAMPLE_RATE,
+        "feature_norm": fit_feature_norm(train_like, names),
+        "features": names, "fps": FPS, "sample_rate": SAMPLE_RATE,
         "dataset": {"id": f"random-{preset}-{seed}", "path": None, "splits": {}},
         "prime": {"source": "random_checkpoint: rest pose swaying", "poses": poses.reshape(-1, POSE_DIM).tolist(),
                   "features": features.tolist()},
@@ -228,6 +234,8 @@ def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
         "quantization": quantization,
         "parity": None,
     }
+    if checkpoint.get("body_range") is not None:  # the body-plausibility rule's training range
+        meta["body_range"] = checkpoint["body_range"]
     prime = checkpoint.get("prime")
     if prime:
         meta["prime"] = {"source": prime.get("source"), "poses": np.asarray(prime["poses"], float).tolist(),

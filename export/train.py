@@ -3,6 +3,8 @@ optimiser, loop, evaluation, checkpoint.
 
     dancer train --data DIR --preset small|paper --out RUN_DIR [--epochs N] [--patience 10]
                  [--auto-condition GT,GEN [--auto-condition-warmup EPOCHS]] ...
+    dancer train --data MY_DIR --init RUN/best.pt [--init-norms checkpoint|data] [--weight-decay W] ...
+                 (fine-tune: the checkpoint's weights, config and normalisation; a fresh optimiser)
     torchrun --nproc-per-node N -m engine.cli train --data DIR ...   (the same command, distributed)
 
 Writes RUN_DIR/best.pt (lowest validation NLL), last.pt (end of the latest epoch; --resume continues
@@ -59,6 +61,7 @@ from torch import nn
 
 from engine import normalise
 from engine.errors import UsageError
+from engine.plausibility import fit_body_range
 from export import measures
 from export.dataset import FPS, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
@@ -67,18 +70,22 @@ SAMPLE_RATE = 44_100  # Hz, the features' core rate (engine.features.SAMPLE_RATE
 PRIME_FRAMES = 300  # frames of a held-out recording stored as the model's prime (10 s at 30 Hz)
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
 METRIC_FIELDS = ("epoch", "train_nll", "val_nll", "val_nll_shuffled_audio", "val_gen_hand_flux_r",
-                 "val_gen_hand_flux_r_shuffled_audio", "seconds")
+                 "val_gen_hand_flux_r_shuffled_audio", "val_gen_in_range", "val_gen_speed_ratio", "seconds")
 GEN_CHECK_RECORDINGS = 2  # validation recordings danced freely after each epoch (one batch, ~1 s)
 GEN_CHECK_PRIME_FRAMES = 60  # 2 s of true frames before free running
 GEN_CHECK_FRAMES = 300  # 10 s of free running: long enough for several flux swings at 1 s smoothing
 GEN_CHECK_SAMPLES = 8  # free runs per recording, one batch: one 10 s run's r varies by ~±0.4 between draws
 GEN_CHECK_SEED = 0  # its own generator: the check never moves the training RNG stream
+CLOSED_LOOP_CHECK_FRAMES = 900  # 30 s of the bare model on its own samples: does it stay in range?
 HAND_FLUX_LAG_S = 0.3  # a dancer's reaction lag, the synthetic data's (manifest couplings) when absent
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder (manifest.json, motion/, audio/)")
     parser.add_argument("--preset", default="small", help=f"model size: {', '.join(PRESETS)} (default small)")
+    parser.add_argument("--features", default=",".join(normalise.FEATURE_NAMES), metavar="NAME,NAME,...",
+                        help="the audio features the model hears, in order (default pulse_clarity,flux_low,"
+                             "flux_high; the beat: add beat_sin,beat_cos); written into the model's metadata")
     parser.add_argument("--out", required=True, help="run folder for checkpoints, metrics and plots")
     parser.add_argument("--epochs", type=int, default=10, help="most epochs to run (default 10)")
     parser.add_argument("--patience", type=int, default=10,
@@ -93,6 +100,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda (default auto)")
     parser.add_argument("--seed", type=int, default=0, help="seed for weights, shuffling and noise")
     parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    parser.add_argument("--init", default=None, metavar="CHECKPOINT",
+                        help="fine-tune: start from this checkpoint's weights (RUN/best.pt, or a model such as "
+                             "models/default.onnx), with its model config "
+                             "and normalisation; fresh optimiser, epochs and early stopping")
+    parser.add_argument("--init-norms", choices=("checkpoint", "data"), default="checkpoint",
+                        help="with --init: keep the checkpoint's pose/feature normalisation (default: a pose then "
+                             "means the same input to the pretrained weights) or refit it on this training split")
+    parser.add_argument("--weight-decay", type=float, default=0.0,
+                        help="AdamW decoupled weight decay (default 0: plain Adam); regularises a fine-tune on a "
+                             "few recordings")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads per process (default 1)")
     parser.add_argument("--pose-noise", type=float, default=0.003,
                         help="std of Gaussian noise on input poses, normalised units (default 0.003)")
@@ -101,6 +118,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-condition", default=None, metavar="GT,GEN",
                         help="auto-conditioning: alternate GT true-input frames with GEN frames fed the model's "
                              "own prediction, e.g. 5,5 (default off)")
+    parser.add_argument("--yaw-augment", action=argparse.BooleanOptionalAction, default=False,
+                        help="rotate every training window about the vertical by a random angle, and fit the pose "
+                             "range over every heading (export/augment.py)")
+    parser.add_argument("--auto-condition-feed", choices=("mean", "sample"), default="mean",
+                        help="what a GEN frame is fed: the most likely component's mean plus pose noise "
+                             "(default), or a draw from the mixture as generation feeds back")
     parser.add_argument("--auto-condition-warmup", type=float, default=0.0, metavar="EPOCHS",
                         help="ramp GEN linearly from 0 to its value over this many epochs of updates (default 0)")
 
@@ -140,8 +163,16 @@ def mode_mean(pi_logits: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
     return mu[torch.arange(mu.shape[0], device=mu.device), k]
 
 
+def mixture_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """One draw of the mixture, as the engine's sampler makes it at temperature 1:
+    pi_logits (B, K), mu (B, K, D), sigma (B, K, D) -> (B, D). Uses torch's global generator."""
+    k = torch.multinomial(torch.softmax(pi_logits, dim=-1), 1)[:, 0]
+    rows = torch.arange(mu.shape[0], device=mu.device)
+    return mu[rows, k] + sigma[rows, k] * torch.randn_like(mu[:, 0])
+
+
 def rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_frames: int,
-            noise: torch.Tensor | None = None):
+            noise: torch.Tensor | None = None, feed: str = "mean"):
     """Auto-conditioned forward: x (B, T, 69) -> pi_logits (B, T, K), mu (B, T, K, 66), sigma (B, T, K, 66).
 
     Frames cycle GT, GEN: frame t is a GEN frame when t mod (gt + gen) >= gt (frame 0 is always GT).
@@ -171,14 +202,17 @@ def rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_frames: int,
         end = min(t + gt_frames, n_frames)
         pi, mu, sigma, state = model(x[:, t:end], state)
         pis.append(pi), mus.append(mu), sigmas.append(sigma)
-        last_pi, last_mu = pi[:, -1], mu[:, -1]
+        last_pi, last_mu, last_sigma = pi[:, -1], mu[:, -1], sigma[:, -1]
         t = min(end + gen_frames, n_frames)
         for u in range(end, t):  # the GEN stretch
-            pose = mode_mean(last_pi, last_mu).detach()
-            if noise is not None:
+            if feed == "sample":  # what generation feeds back: a draw, sampling noise included
+                pose = mixture_sample(last_pi, last_mu, last_sigma).detach()
+            else:
+                pose = mode_mean(last_pi, last_mu).detach()
+            if noise is not None and feed != "sample":
                 pose = pose + noise[:, u]
-            last_pi, last_mu, sigma_u, state = model.step(torch.cat([pose, x[:, u, pose.shape[-1]:]], dim=-1), state)
-            pis.append(last_pi.unsqueeze(1)), mus.append(last_mu.unsqueeze(1)), sigmas.append(sigma_u.unsqueeze(1))
+            last_pi, last_mu, last_sigma, state = model.step(torch.cat([pose, x[:, u, pose.shape[-1]:]], dim=-1), state)
+            pis.append(last_pi.unsqueeze(1)), mus.append(last_mu.unsqueeze(1)), sigmas.append(last_sigma.unsqueeze(1))
     return torch.cat(pis, dim=1), torch.cat(mus, dim=1), torch.cat(sigmas, dim=1)
 
 
@@ -189,8 +223,8 @@ class Rollout(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, x, gt_frames: int, gen_frames: int, noise=None):
-        return rollout(self.model, x, gt_frames, gen_frames, noise)
+    def forward(self, x, gt_frames: int, gen_frames: int, noise=None, feed: str = "mean"):
+        return rollout(self.model, x, gt_frames, gen_frames, noise, feed)
 
 
 def parse_auto_condition(text: str | None) -> tuple[int, int] | None:
@@ -277,6 +311,38 @@ def gen_hand_flux_r(model: MDRNN, recordings, norms, device: torch.device, lag_s
     return float(np.mean(rs))
 
 
+def closed_loop_check(model: MDRNN, recordings, norms, device: torch.device,
+                      gen_frames: int = CLOSED_LOOP_CHECK_FRAMES, n_recordings: int = GEN_CHECK_RECORDINGS,
+                      samples: int = GEN_CHECK_SAMPLES) -> tuple[float | None, float | None]:
+    """The bare model danced freely for gen_frames on each of the first n_recordings validation
+    recordings long enough, `samples` draws each (no reset rule) -> (in_range, speed_ratio):
+    the fraction of generated frames within the engine's divergence margin (engine.loop.good_rows),
+    and the median over runs of (mean joint speed of the generated frames up to the first one out
+    of range) / (the recording's own mean joint speed over the same span). (None, None) when no
+    recording is long enough."""
+    from engine.loop import margin_units
+
+    long_enough = [r for r in recordings if r.n_frames >= GEN_CHECK_PRIME_FRAMES + gen_frames]
+    recs = long_enough[:n_recordings]
+    if not recs:
+        return None, None
+    runs = [r for r in recs for _ in range(samples)]
+    motion, _, _ = free_run(model, runs, norms, device, GEN_CHECK_PRIME_FRAMES, gen_frames)
+    units = normalise.pose_to_unit(motion.reshape(len(runs), gen_frames, 66), norms.pose_min, norms.pose_max)
+    margin = margin_units(norms.pose_min, norms.pose_max)
+    inside = ((units >= -margin) & (units <= 1.0 + margin)).all(axis=-1)  # (N, gen_frames)
+    ratios = []
+    for m, r, ok in zip(motion, runs, inside):
+        n = int(np.argmin(ok)) if not ok.all() else len(ok)
+        if n < 2:
+            ratios.append(0.0)
+            continue
+        start = min(measures.VALID_FROM_FRAME, r.n_frames - GEN_CHECK_PRIME_FRAMES - gen_frames) + GEN_CHECK_PRIME_FRAMES
+        true = r.motion[start:start + n]
+        speed = lambda x: float(np.linalg.norm(np.diff(x, axis=0), axis=-1).mean())  # noqa: E731
+        ratios.append(speed(m[:n]) / max(speed(true), 1e-9))
+    return float(inside.mean()), float(np.median(ratios))
+
 
 @torch.no_grad()
 def evaluate(model: nn.Module, data: SequenceDataset, batch: int, rank: int, world: int,
@@ -353,6 +419,35 @@ def _write_metrics(rows: list[dict], path: Path) -> None:
         writer.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
 
 
+def _load_init(path: str) -> dict:
+    """A checkpoint for --init (best.pt / last.pt of `dancer train`, or an exported .onnx); UsageError when unusable."""
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"--init: {p} does not exist (a RUN_DIR/best.pt of dancer train, or a model .onnx)")
+    if p.suffix.lower() == ".onnx":  # e.g. the shipped models/default.onnx: weights rebuilt and checked
+        from export.onnx_import import checkpoint_from_onnx
+
+        return checkpoint_from_onnx(p)
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a file that is not a checkpoint
+        raise UsageError(f"--init: {p} is not a readable checkpoint ({type(exc).__name__})") from None
+    missing = [k for k in ("config", "model", "pose_min", "pose_max", "feature_norm") if k not in ckpt]
+    if missing:
+        raise UsageError(f"--init: {p} lacks {', '.join(missing)} (not a dancer train checkpoint)")
+    return ckpt
+
+
+def _log_range(log, train, norms, source: str) -> None:
+    """Say how much of the new training data lies outside the kept pose range (units outside 0..1)."""
+    poses = np.concatenate([r.motion.reshape(-1, 66) for r in train])
+    units = normalise.pose_to_unit(poses, norms.pose_min, norms.pose_max)
+    outside = float(np.mean((units < 0) | (units > 1)))
+    log(f"dancer train: {100 * outside:.1f} % of the training coordinates lie outside {source}'s pose range"
+        + (" (the engine resets a dancer that leaves it by more than its margin: consider --init-norms data)"
+           if outside > 0.01 else ""))
+
+
 def _prime(dataset, test, val) -> dict:
     """The first PRIME_FRAMES frames of a held-out recording: poses (300, 66) metres, raw features (300, 3)."""
     source = (test or val)[0]
@@ -383,6 +478,10 @@ def _check_args(args: argparse.Namespace) -> None:
     parse_auto_condition(args.auto_condition)
     if not (args.auto_condition_warmup >= 0 and math.isfinite(args.auto_condition_warmup)):
         raise UsageError("--auto-condition-warmup must be a non-negative number of epochs")
+    if not (args.weight_decay >= 0 and math.isfinite(args.weight_decay)):
+        raise UsageError("--weight-decay must be a non-negative number")
+    if args.init is not None and args.resume:
+        raise UsageError("--init starts a new run from a checkpoint, --resume continues this one: give one")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -395,8 +494,22 @@ def main(args: argparse.Namespace) -> int:
         torch.use_deterministic_algorithms(deterministic)
 
 
+def _feature_names(text: str) -> list[str]:
+    """--features a,b,c -> the names, checked against the ones the engine computes (engine.features)."""
+    from engine.features import feature_columns
+    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    try:
+        feature_columns(names)
+    except ValueError as exc:
+        raise UsageError(f"--features {text}: {exc}") from None
+    if len(set(names)) != len(names):
+        raise UsageError(f"--features {text}: a feature is named twice")
+    return names
+
+
 def _train(args: argparse.Namespace) -> int:
     _check_args(args)
+    feature_names = _feature_names(getattr(args, "features", ",".join(normalise.FEATURE_NAMES)))
     out = Path(args.out)
     if args.resume and not (out / "last.pt").is_file():
         raise UsageError(f"--resume: {out / 'last.pt'} does not exist")
@@ -417,35 +530,57 @@ def _train(args: argparse.Namespace) -> int:
     # --- data
     if world > 1 and not is_main:
         torch.distributed.barrier()  # rank 0 fills the feature cache first; the others then read it
-    dataset = load_dataset(args.data, progress=is_main)
+    dataset = load_dataset(args.data, progress=is_main, features=feature_names)
     if world > 1 and is_main:
         torch.distributed.barrier()
     train, val, test = dataset.split("train"), dataset.split("val"), dataset.split("test")
     if not val:
         raise UsageError(f"{dataset.path / 'manifest.json'}: no recordings with split 'val'")
     resume_ckpt = torch.load(out / "last.pt", map_location="cpu", weights_only=True) if args.resume else None
-    norms = fit_norms(train)
-    if resume_ckpt is not None:  # the stored normalisation, so a resumed run scales exactly as before
-        norms.pose_min = np.asarray(resume_ckpt["pose_min"])
-        norms.pose_max = np.asarray(resume_ckpt["pose_max"])
-        norms.feature_norm = resume_ckpt["feature_norm"]
-    train_set = SequenceDataset(train, args.seq_len, args.stride, norms)
-    val_set = SequenceDataset(val, args.seq_len, args.seq_len, norms)  # each validation frame once
-    val_shuffled = SequenceDataset(with_features_of(val, val), args.seq_len, args.seq_len, norms)
+    init_ckpt = _load_init(args.init) if args.init is not None else None
+    norms = fit_norms(train, feature_names, yaw_augment=args.yaw_augment)
+    kept = resume_ckpt if resume_ckpt is not None else init_ckpt if args.init_norms == "checkpoint" else None
+    if kept is not None:  # the stored normalisation: a resumed or fine-tuned run scales as the weights expect
+        norms.pose_min = np.asarray(kept["pose_min"])
+        norms.pose_max = np.asarray(kept["pose_max"])
+        norms.feature_norm = kept["feature_norm"]
+    if init_ckpt is not None:
+        _log_range(log, train, norms, args.init)
+    # Every validation recording is scored (a window no longer than the shortest), so early stopping
+    # averages over all of them, not over the one or two long enough for --seq-len.
+    val_len = min(args.seq_len, min(r.n_frames for r in val) - 1)
+    log(f"dancer train: validation: {len(val)} recording(s), windows of {val_len} frames")
+    if len(val) < 2:
+        log(f"dancer train: warning: one validation recording ({val[0].id}): early stopping follows its noise; "
+            "give two (dancer dataset add --split val)")
+    train_set = SequenceDataset(train, args.seq_len, args.stride, norms, yaw_augment=args.yaw_augment)
+    val_set = SequenceDataset(val, val_len, val_len, norms)  # each validation frame once
+    val_shuffled = SequenceDataset(with_features_of(val, val), val_len, val_len, norms)
     if len(train_set) < world or len(val_set) == 0:
         raise UsageError(f"recordings are too short for --seq-len {args.seq_len}: "
                          f"{len(train_set)} training and {len(val_set)} validation windows")
 
     # --- model and optimiser
-    cfg = MDRNNConfig(**resume_ckpt["config"]) if resume_ckpt is not None else PRESETS[args.preset]
+    source = resume_ckpt if resume_ckpt is not None else init_ckpt
+    cfg = MDRNNConfig(**source["config"]) if source is not None else PRESETS[args.preset]
+    if source is not None and list(source.get("features", normalise.FEATURE_NAMES)) != feature_names:
+        raise UsageError(f"--features {','.join(feature_names)}: the checkpoint was trained on "
+                         f"{','.join(source.get('features', normalise.FEATURE_NAMES))}")
+    if source is None:  # the input width follows the feature list (66 pose values + F features)
+        cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": 66 + len(feature_names)})
     if resume_ckpt is not None and cfg.preset != args.preset:
         raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
     model = MDRNN(cfg)
-    if resume_ckpt is None:  # fixed training-set scales (resume: they come with the state dict)
+    if init_ckpt is not None:  # weights and input/output scales: the pretrained function, unchanged
+        model.load_state_dict(init_ckpt["model"])
+        log(f"dancer train: fine-tuning {args.init} (preset {cfg.preset}, epoch {init_ckpt.get('epoch')}, "
+            f"{args.init_norms} normalisation)")
+    if source is None:  # fixed training-set scales (resume, init: they come with the state dict)
         frames = [norms.frames(r.motion, r.features) for r in train]
         model.set_scales(np.concatenate([f[:-1] for f in frames]), np.concatenate([f[1:, :66] for f in frames]))
     model = model.to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    optimizer = (torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+                 if args.weight_decay > 0 else torch.optim.Adam(model.parameters(), lr=args.lr))
     epoch, step, best_val, bad_epochs = 0, 0, math.inf, 0
     if resume_ckpt is not None:
         model.load_state_dict(resume_ckpt["model"])
@@ -474,11 +609,13 @@ def _train(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     metrics_path = out / "metrics.csv"
     rows = [r for r in _read_metrics(metrics_path) if r["epoch"] <= epoch] if args.resume else []
-    static = {"fps": FPS, "sample_rate": SAMPLE_RATE, "features": ["pulse_clarity", "flux_low", "flux_high"],
+    static = {"fps": FPS, "sample_rate": SAMPLE_RATE, "features": list(feature_names),
               "pose_min": [float(v) for v in norms.pose_min], "pose_max": [float(v) for v in norms.pose_max],
               "feature_norm": norms.feature_norm,
               "dataset": {"id": dataset.id, "path": str(dataset.path.resolve()), "splits": dataset.splits()},
-              "prime": _prime(dataset, test, val), "args": dict(vars(args))}
+              "prime": _prime(dataset, test, val), "args": dict(vars(args)),
+              # the body shapes training holds: the engine's plausibility rule (engine.plausibility)
+              "body_range": fit_body_range(np.concatenate([r.motion.reshape(-1, 66) for r in train]))}
     budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
     gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
     warmup_steps = args.auto_condition_warmup * len(loader)
@@ -502,10 +639,10 @@ def _train(args: argparse.Namespace) -> int:
         for x, y in bar:
             x, y = x.to(device), y.to(device)
             noise = None
-            if args.pose_noise > 0:  # lean less on exact history, more on the audio (making-audio-matter.md)
+            if args.pose_noise > 0:  # lean less on exact history, more on the audio (docs/audio-matters.md)
                 noise = args.pose_noise * torch.randn_like(x[..., :66])
                 x = torch.cat([x[..., :66] + noise, x[..., 66:]], dim=-1)
-            pi, mu, sigma = ddp(x, gt_frames, gen_frames_at(step, gen_max, warmup_steps), noise)
+            pi, mu, sigma = ddp(x, gt_frames, gen_frames_at(step, gen_max, warmup_steps), noise, args.auto_condition_feed)
             s, n = mdn_nll_sum(pi, mu, sigma, y)
             optimizer.zero_grad(set_to_none=True)
             (s / n).backward()
@@ -537,6 +674,7 @@ def _train(args: argparse.Namespace) -> int:
         gen_r, gen_r_shuf = ((gen_hand_flux_r(model, val, norms, device, hand_flux_lag_s, GEN_CHECK_PRIME_FRAMES,
                                               GEN_CHECK_FRAMES, shuffled=shuf) for shuf in (False, True))
                              if is_main else (None, None))
+        in_range, speed_ratio = (closed_loop_check(model, val, norms, device) if is_main else (None, None))
         train_nll = loss_sum / max(frame_sum, 1.0)
         if not math.isfinite(val_nll):
             print(f"dancer train: error: non-finite validation NLL at epoch {epoch}; "
@@ -547,6 +685,7 @@ def _train(args: argparse.Namespace) -> int:
         best_val, bad_epochs = (val_nll, 0) if improved else (best_val, bad_epochs + 1)
         row = {"epoch": epoch, "train_nll": train_nll, "val_nll": val_nll, "val_nll_shuffled_audio": val_shuf,
                "val_gen_hand_flux_r": gen_r, "val_gen_hand_flux_r_shuffled_audio": gen_r_shuf,
+               "val_gen_in_range": in_range, "val_gen_speed_ratio": speed_ratio,
                "seconds": time.monotonic() - t_epoch}
         rows.append(row)
         if is_main:
@@ -562,6 +701,7 @@ def _train(args: argparse.Namespace) -> int:
                        f"(gap {val_shuf - val_nll:+.3f})"
                        + (f"  free-run hand~flux r {gen_r:+.2f} (shuffled {gen_r_shuf:+.2f})"
                           if gen_r is not None else "")
+                       + (f"  free-run in range {in_range:.2f}, speed x{speed_ratio:.2f}" if in_range is not None else "")
                        + f"  {row['seconds']:.0f} s{'  *best' if improved else ''}")
     if is_main and status == 0:
         why = ("time budget spent" if out_of_time else

@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 extras=""
 [ "${1:-}" = "--dev" ] && extras="[train,dev]"
 
-# Real peers and the JACK dummy microphone (docs: shared/docs/real-peers.md).
+# Real peers and the JACK dummy microphone (docs/performance-notes.md, "Real peers").
 need_apt=()
 command -v oscdump >/dev/null || need_apt+=(liblo-tools)
 command -v pd >/dev/null || need_apt+=(puredata-core)

@@ -76,3 +76,24 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path):
         assert r.returncode == 2, (audio, out, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("dancer features: error:"), r.stderr
         assert not os.path.exists(out)
+
+
+def test_cli_beat_writes_five_features_equal_to_extract(tmp_path):
+    from engine.features import extract
+
+    t = np.arange(6 * 48_000) / 48_000
+    x = np.where((t % 0.5) < 0.005, 0.5 * np.sin(2 * np.pi * 2000 * t), 0.0)  # 120 BPM clicks at 48 kHz
+    write_wav(tmp_path / "c.wav", x, 48_000, subtype="FLOAT")
+    r = run_cli(tmp_path / "c.wav", "--out", tmp_path / "f.npy", "--beat")
+    assert r.returncode == 0, r.stderr
+    f = np.load(tmp_path / "f.npy")
+    assert f.shape[1] == 5 and "x 5 features" in r.stdout
+    assert np.array_equal(f, extract(load_audio(tmp_path / "c.wav")[0], 48_000, beat=True))
+    r = run_cli(tmp_path / "c.wav", "--out", tmp_path / "f.csv", "--beat")
+    assert (tmp_path / "f.csv").read_text().splitlines()[0] == "pulse_clarity,flux_low,flux_high,beat_sin,beat_cos"
+    r = run_cli(tmp_path / "c.wav", "--out", tmp_path / "all.csv", "--beat", "--all")
+    assert r.returncode == 0, r.stderr
+    header = (tmp_path / "all.csv").read_text().splitlines()[0].split(",")
+    assert {"beat_phase", "beat_bpm", "beat_confidence"} <= set(header)
+    bpm = np.loadtxt(tmp_path / "all.csv", delimiter=",", skiprows=1)[-30:, header.index("beat_bpm")]
+    assert np.all(np.abs(bpm / 120.0 - 1) <= 0.02)

@@ -59,6 +59,7 @@ class LibloReceiver:
         self.server.free()
 
 
+@pytest.mark.timing
 @needs_oscdump
 def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(random_model_path, wav, tmp_path):
     dump_port, liblo_port = free_port(), free_port()
@@ -122,6 +123,7 @@ def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(ra
     assert feats[:, 0].max() > 0  # the file's clicks made pulse clarity
 
 
+@pytest.mark.timing
 @needs_oscdump
 def test_run_on_noise_from_a_toml_config_with_y_up_and_no_joints(random_model_path, tmp_path):
     port = free_port()

@@ -127,6 +127,7 @@ def _parse(data: bytes) -> dict:
     return {m.address: list(m.params) for m in bundle}
 
 
+@pytest.mark.timing
 def test_run_with_three_dancers_sends_three_complete_different_skeletons(random_model_path, tmp_path):
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))

@@ -1,6 +1,7 @@
 """export.data: each reader on files written here, gap filling, resampling, segment-length averaging."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -104,17 +105,27 @@ Frame Time: 0.0333333
 """
 
 
-def test_bvh_forward_kinematics_y_up_cm_to_z_up_m(tmp_path):
+def test_bvh_forward_kinematics_in_file_units_and_axes(tmp_path):
     (tmp_path / "s.bvh").write_text(BVH)
-    markers, rate = data._read_bvh(tmp_path / "s.bvh")
-    assert abs(rate - 30.0) < 1e-3
-    # frame 0: Hips at (0, 90, 0) cm Y-up -> (0, 0, 0.9) m Z-up; the spine end 70 cm above
-    assert np.allclose(markers["Hips"][0], [0, 0, 0.9])
-    assert np.allclose(markers["Spine_end"][0], [0, 0, 1.6])
-    # frame 1: hips moved +10 cm in x, spine rotated 90 deg about Z (Y-up): the 20 cm end site
-    # points along -x from the spine joint at (0.1, 0, 1.4)
-    assert np.allclose(markers["Spine"][1], [0.1, 0, 1.4])
-    assert np.allclose(markers["Spine_end"][1], [-0.1, 0, 1.4], atol=1e-9)
+    markers, rate, unit = data._read_bvh(tmp_path / "s.bvh")
+    assert abs(rate - 30.0) < 1e-3 and unit == "cm"  # a figure 70 units tall: centimetres
+    # frame 0: Hips at (0, 90, 0) cm Y-up; the spine end 70 cm above
+    assert np.allclose(markers["Hips"][0], [0, 90, 0])
+    assert np.allclose(markers["Spine_end"][0], [0, 160, 0])
+    # frame 1: hips moved +10 cm in x, spine rotated 90 deg about Z: the 20 cm end site points along -x
+    assert np.allclose(markers["Spine"][1], [10, 140, 0])
+    assert np.allclose(markers["Spine_end"][1], [-10, 140, 0], atol=1e-9)
+
+
+def test_bvh_y_up_becomes_z_up_facing_plus_y(tmp_path):
+    (tmp_path / "s.bvh").write_text(BVH)
+    mapping = {j: "Hips" for j in JOINTS}
+    mapping.update({"head": "Spine_end", "neck": "Spine"})
+    got = data.load_motion(tmp_path / "s.bvh", mapping=mapping, check_height=False)
+    # BVH's +Z (the figure's front) is the contract's +Y, BVH's +X (its left) the contract's -X:
+    # frame 1's end site at (-10, 140, 0) cm Y-up is 0.2 m to the +X side of the spine joint.
+    assert np.allclose(got[1, INDEX["head"]] - got[1, INDEX["neck"]], [0.2, 0, 0], atol=1e-6)
+    assert np.allclose(got[0, INDEX["head"]], [0, 0, 0.7], atol=1e-6)
 
 
 def test_bvh_with_a_mapping_gives_22_joints(tmp_path):
@@ -123,7 +134,7 @@ def test_bvh_with_a_mapping_gives_22_joints(tmp_path):
     mapping.update({"head": "Spine_end", "neck": {"Spine": 1.0, "Spine_end": 1.0}})
     del mapping["t10"]  # midpoint of neck and root
     (tmp_path / "map.json").write_text(json.dumps(mapping))
-    got = data.load_motion(tmp_path / "s.bvh", mapping=tmp_path / "map.json")
+    got = data.load_motion(tmp_path / "s.bvh", mapping=tmp_path / "map.json", check_height=False)
     assert got.shape == (2, 22, 3)
     assert np.allclose(got[0, INDEX["neck"]], [0, 0, 0.6], atol=1e-6)  # weighted mean of 0.5 and 0.7
     assert np.allclose(got[0, INDEX["t10"]], [0, 0, 0.3], atol=1e-6)
@@ -164,18 +175,19 @@ def test_average_segment_lengths_makes_bodies_equal():
     assert np.allclose(a[:, INDEX["root"]], small[:, INDEX["root"]], atol=1e-6)
 
 
-@pytest.mark.parametrize("name, text, problem", [
-    ("x.mov", "", "unknown motion file type"),
-    ("x.tsv", "hello\n1\t2\n", "no MARKER_NAMES"),
-    ("x.tsv", "MARKER_NAMES\tHead\nFREQUENCY\tfast\n1\t2\t3\n", "unreadable frame rate"),
-    ("x.bvh", "HIERARCHY\nROOT a\n{\nOFFSET 0 0\n", "malformed BVH"),
-    ("x.c3d", "not a c3d", "not a readable C3D"),
-])
-def test_bad_input_is_a_one_line_usage_error_naming_the_file(tmp_path, name, text, problem):
-    (tmp_path / name).write_text(text)
-    with pytest.raises(UsageError, match=problem) as info:
-        data.load_motion(tmp_path / name)
-    assert name in str(info.value) and "\n" not in str(info.value)
+def test_bad_input_is_a_one_line_usage_error_naming_the_file(tmp_path):
+    """The short forms; the full table of malformed files (each kind, with line numbers) is MALFORMED."""
+    for name, text, problem in [
+        ("x.mov", "", "unknown motion file type"),
+        ("x.tsv", "hello\n1\t2\n", "no MARKER_NAMES"),
+        ("x.tsv", "MARKER_NAMES\tHead\nFREQUENCY\tfast\n1\t2\t3\n", "unreadable frame rate"),
+        ("x.bvh", "HIERARCHY\nROOT a\n{\nOFFSET 0 0\n", "line 4: OFFSET needs 3 numbers"),
+        ("x.c3d", "not a c3d", "not a readable C3D"),
+    ]:
+        (tmp_path / name).write_text(text)
+        with pytest.raises(UsageError, match=problem) as info:
+            data.load_motion(tmp_path / name)
+        assert name in str(info.value) and "\n" not in str(info.value)
 
 
 def test_missing_joints_are_named(tmp_path):
@@ -185,3 +197,168 @@ def test_missing_joints_are_named(tmp_path):
     (tmp_path / "few.tsv").write_text(text)
     with pytest.raises(UsageError, match="missing joints l_knee"):
         data.load_motion(tmp_path / "few.tsv")
+
+
+# ---------------------------------------------------------------- malformed files, units, real BVH
+
+from motion_files import BANDAI, bvh_text, malformed, tsv_text, world_motion  # noqa: E402
+
+@pytest.fixture(scope="module")
+def malformed_cases(tmp_path_factory):
+    return malformed(tmp_path_factory.mktemp("malformed"))
+
+
+def test_every_malformed_file_is_one_line_naming_file_and_problem(malformed_cases):
+    wrong = []
+    for kind, path, problem in malformed_cases:
+        try:
+            data.load_motion(path)
+            wrong.append(f"{kind} {path.name}: read without an error")
+        except UsageError as exc:
+            message = str(exc)
+            if "\n" in message or not message.startswith(str(path)) or not re.search(problem, message):
+                wrong.append(f"{kind} {path.name}: {message!r} (wanted {problem!r})")
+    assert not wrong, "\n".join(wrong)
+    kinds = {k for k, _, _ in malformed_cases}
+    assert kinds == {"truncated", "ragged", "wrong header", "missing channel", "NaN rows", "empty", "wrong units"}
+
+
+def test_tsv_first_data_row_starting_with_nan_is_data(tmp_path):
+    m = world_motion(48, 240.0)
+    m[0, 0] = np.nan  # the Head marker unseen in frame 1: the row starts ... after Frame/Time
+    text = tsv_text(m, 240).splitlines()
+    # no Frame/Time columns: the first data row begins with NaN itself
+    lines = [s for s in text if not s.startswith("Frame\t")]
+    lines = [s if not s[:1].isdigit() else s.split("\t", 2)[2] for s in lines]
+    lines = [s.replace("\t", "NaN\t", 1) if s.startswith("\t") else s for s in lines]
+    (tmp_path / "nan_first.tsv").write_text("\n".join(lines) + "\n")
+    got = data.load_motion(tmp_path / "nan_first.tsv", fps=240)
+    assert got.shape == (48, 22, 3)  # no row dropped as a header
+    want = m - m[:, INDEX["root"]][:, None]
+    assert np.abs(got[1:] - want[1:]).max() < 1e-5 and np.isfinite(got[0]).all()
+
+
+@pytest.mark.parametrize("units, scale", [("m", 1.0), ("cm", 100.0), ("mm", 1000.0)])
+def test_units_are_honoured_by_every_reader(tmp_path, units, scale):
+    m = world_motion(24, 30.0)
+    want = m - m[:, INDEX["root"]][:, None]
+    (tmp_path / "a.tsv").write_text(tsv_text(m, 30, scale=scale))  # no UNITS line
+    np.save(tmp_path / "a.npy", (m * scale).astype(np.float32))
+    for name in ("a.tsv", "a.npy"):
+        got, info = data.load_motion_info(tmp_path / name, units=units)
+        assert info["units"] == units and np.abs(got - want).max() < 1e-4 + 1e-3 / scale  # 3 decimals written
+        assert abs(info["height_m"] - 1.60) < 0.01  # the head joint at 1.62 m, the toes at 0.02 m
+    # the UNITS line is read when no units are given
+    (tmp_path / "b.tsv").write_text(tsv_text(m, 30, scale=scale, units=units))
+    assert np.abs(data.load_motion(tmp_path / "b.tsv") - want).max() < 1e-4 + 1e-3 / scale
+
+
+def test_full_body_bvh_with_the_bandai_layout_stands_faces_plus_y(tmp_path):
+    (tmp_path / "body.bvh").write_text(bvh_text(60))
+    got, info = data.load_motion_info(tmp_path / "body.bvh")
+    assert info["layout"] == "bandai" and info["units"] == "cm" and info["up"] == "y"
+    rest = REST_POSE_WORLD_M - REST_POSE_WORLD_M[INDEX["root"]]
+    for j in ("head", "l_shoulder", "r_hip", "l_knee", "r_ankle"):  # where the skeleton put them, frame 0
+        assert np.allclose(got[0, INDEX[j]], rest[INDEX[j]], atol=1e-4), j
+    assert abs(data.facing_deg(got)) < 1.0
+    assert got[:, INDEX["l_shoulder"], 0].mean() < 0 < got[:, INDEX["r_shoulder"], 0].mean()
+
+
+def test_z_up_bvh(tmp_path):
+    text = bvh_text(30)
+    (tmp_path / "y.bvh").write_text(text)
+    # the same figure written Z up: every offset and root position (x, y, z) -> (-x, z, y), rotations
+    # about Y become rotations about Z (the elbows bend about Xrotation in both)
+    lines = []
+    for line in text.splitlines():
+        t = line.split()
+        if t[:1] == ["OFFSET"]:
+            x, y, z = (float(v) for v in t[1:])
+            line = line.split("OFFSET")[0] + f"OFFSET {-x} {z} {y}"
+        elif line[:1] in "-0123456789" and len(t) > 3:
+            vals = [float(v) for v in t]
+            vals[:3] = [-vals[0], vals[2], vals[1]]
+            line = " ".join(str(v) for v in vals)
+        lines.append(line)
+    (tmp_path / "z.bvh").write_text("\n".join(lines) + "\n")
+    y = data.load_motion(tmp_path / "y.bvh")
+    z, info = data.load_motion_info(tmp_path / "z.bvh", up="z")
+    assert info["up"] == "z"
+    assert np.abs(z[0] - y[0]).max() < 1e-5  # the rest frame (elbow rotations are 0 at t = 0)
+    assert abs(data.facing_deg(z)) < 1.0 and 1.5 < data.standing_height_m(z) < 1.7
+
+
+def test_bvh_position_channels_replace_the_offset_and_match_bvhio(tmp_path):
+    import bvhio  # an independent reader (the dev extra): the cross-check must run in CI, not skip
+    text = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 50 0
+    CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+    JOINT Head
+    {
+      OFFSET 0 20 5
+      CHANNELS 3 Yrotation Xrotation Zrotation
+      End Site
+      {
+        OFFSET 0 10 0
+      }
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 90 0 0 0 0 0 30 0 0 0 0 0 0 0
+10 91 -3 20 -35 12 2 31 1 5 10 -15 40 -25 60
+-4 92 6 -170 80 33 -1 29 -2 -90 45 135 -120 10 -5
+"""
+    (tmp_path / "p.bvh").write_text(text)
+    markers, _, _ = data._read_bvh(tmp_path / "p.bvh")
+    assert np.allclose(markers["Spine"][0] - markers["Hips"][0], [0, 30, 0])  # the channel, not 50 + 30
+    root = bvhio.readAsHierarchy(str(tmp_path / "p.bvh"))
+    for f in range(3):
+        root.loadPose(f)
+        for joint, _, _ in root.layout():
+            assert np.abs(markers[joint.Name][f] - np.array(joint.PositionWorld)).max() < 1e-4, (f, joint.Name)
+
+
+bandai = pytest.mark.skipif(not BANDAI.is_file(), reason="the Bandai BVH is not beside the repository")
+
+
+@bandai
+def test_bandai_bones_equal_their_offsets_the_dancer_stands_and_faces_plus_y():
+    from engine.skeleton import BONES, JOINTS
+    got, info = data.load_motion_info(BANDAI)
+    assert info["layout"] == "bandai" and info["units"] == "cm" and got.shape == (1901, 22, 3)
+    # bones that are one BVH OFFSET each (file centimetres), every frame within 1 %
+    offsets_cm = {("l_shoulder", "l_elbow"): 24.3286, ("l_elbow", "l_wrist"): 22.2916, ("l_hip", "l_knee"): 39.0811,
+                  ("l_knee", "l_ankle"): 40.9854, ("l_ankle", "l_foot"): 11.7543, ("neck", "head"): 6.45672,
+                  ("t10", "neck"): 16.3773, ("root", "l_hip"): np.hypot(2.19248, 6.46944),
+                  ("r_shoulder", "r_elbow"): 24.3289, ("r_knee", "r_ankle"): 40.9854}
+    lengths = bone_lengths(got)
+    names = [(JOINTS[p], JOINTS[j]) for p, j in BONES]
+    for bone, cm in offsets_cm.items():
+        err = np.abs(lengths[:, names.index(bone)] / (cm / 100) - 1).max()
+        assert err < 0.01, (bone, err)
+    assert 1.3 < info["height_m"] < 1.6
+    assert abs(data.facing_deg(got[:30])) < 20  # the first second: facing +Y, the audience
+    assert got[:, INDEX["l_shoulder"], 0].mean() < got[:, INDEX["r_shoulder"], 0].mean()
+    assert (got[:, INDEX["head"], 2] > got[:, INDEX["root"], 2]).mean() > 0.95  # upright, Z up
+
+
+@bandai
+def test_bandai_world_positions_match_bvhio():
+    import bvhio
+    markers, _, _ = data._read_bvh(BANDAI)
+    root = bvhio.readAsHierarchy(str(BANDAI))
+    worst = 0.0
+    for f in (0, 100, 950, 1900):
+        root.loadPose(f)
+        for joint, _, _ in root.layout():
+            worst = max(worst, np.abs(markers[joint.Name][f] - np.array(joint.PositionWorld)).max() * 0.01)  # cm -> m
+    assert worst < 1e-4

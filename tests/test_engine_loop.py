@@ -169,6 +169,7 @@ def test_follow_mode_feeds_the_prime_and_reset_rewinds_it(model):
     assert np.abs(gen.last_pose - eng.last_pose).max() > 1e-4
 
 
+@pytest.mark.timing
 def test_clock_keeps_the_grid_and_skips_after_a_stall():
     clock = FrameClock(FPS)
     times = []

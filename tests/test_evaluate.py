@@ -73,7 +73,7 @@ def test_report_md_shows_every_picture_it_names(report_dir):
 
 
 def test_constant_velocity_beats_hold_on_smooth_dance(report_dir):
-    # At 30 Hz smooth motion is nearly linear over 3 frames (making-audio-matter.md: ~1/4 of the error).
+    # At 30 Hz smooth motion is nearly linear over 3 frames (docs/audio-matters.md: ~1/4 of the error).
     b = json.loads((report_dir / "report.json").read_text())["baselines"]
     assert b["constant_velocity"]["mean_joint_error_mm"]["mean"] < 0.6 * b["hold"]["mean_joint_error_mm"]["mean"]
     assert b["constant_velocity"]["nll"]["mean"] < b["hold"]["nll"]["mean"]
@@ -177,3 +177,31 @@ def test_unusable_model_or_dataset_exits_2(tmp_path, capsys, tiny_synth, random_
     assert cli_main(["evaluate", "--model", str(random_model_path), "--data", str(no_test),
                      "--out", str(tmp_path / "r")]) == 2
     assert "split 'test'" in capsys.readouterr().err
+
+
+def test_headline_table_is_the_generate_rows_read_against_the_recordings(report_dir):
+    """The headline's ratios are the generate-mode measures over the recordings' and the dataset's."""
+    report = json.loads((report_dir / "report.json").read_text())
+    head, ref = report["headline"], report["reference"]
+    assert set(head) == set(ev.CONDITIONS)
+    for c in ev.CONDITIONS:
+        g = report["conditions"][c]["generate"]
+        h = head[c]
+        assert h["resets_per_min"] == pytest.approx(g["resets_per_min"]["mean"])
+        assert 0.0 <= h["collapsed_fraction"] <= 1.0
+        assert h["fid_k_ratio"] == pytest.approx(g["fid_k"]["mean"] / ref["fid_k"]["mean"])
+        assert h["hand_speed_ratio"] == pytest.approx(g["speed_hands_mps"]["mean"] / ref["speed_hands_mps"]["mean"])
+        assert h["body_speed_ratio"] == pytest.approx(g["speed_body_mps"]["mean"] / ref["speed_body_mps"]["mean"])
+        runs = report["stability"]["conditions"][c]["runs"]
+        assert h["stable_runs"] == f"{sum(r['stable'] for r in runs)}/{len(runs)}"
+        for cp in report["couplings"]:
+            key = f"r_{cp['measure']}~{cp['feature']}"
+            r_gen = g[key]["mean"]
+            want = None if r_gen is None else r_gen / ev._true_r(cp)
+            assert h["coupling_ratio"][key] == (pytest.approx(want) if want is not None else None)
+    assert head["silence"]["coupling_ratio"]["r_hand_speed~flux_high"] is None  # no feature variance
+    md = (report_dir / "report.md").read_text()
+    assert "## Headline" in md and md.index("## Headline") < md.index("## Likelihood")
+    for c in ev.CONDITIONS:
+        for run in report["stability"]["conditions"][c]["runs"]:
+            assert 0.0 <= run["collapsed_fraction"] <= 1.0

@@ -1,4 +1,4 @@
-"""Each kernel against an independent reference (docs/audio-features.md §6.1)."""
+"""Each kernel against an independent reference (docs/features.md §6.1)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Signal properties of the features (docs/audio-features.md §6.3; thresholds from the spec's table)."""
+"""Signal properties of the features (docs/features.md §6.3; thresholds from the spec's table)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Streaming equals batch bitwise (docs/audio-features.md §4.3, §6.2), robustness, alignment, golden values."""
+"""Streaming equals batch bitwise (docs/features.md §4.3, §6.2), robustness, alignment, golden values."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from features_signals import FS, bursts, clicks, noise
 GOLDEN = os.path.join(os.path.dirname(__file__), "data", "features_golden.npz")
 
 
-def stream(x, sizes, fs=FS):
-    s = F.FeatureStream(fs)
+def stream(x, sizes, fs=FS, beat=False):
+    s = F.FeatureStream(fs, beat=beat)
     out, p, i = [], 0, 0
     while p < len(x):
         k = int(sizes[i % len(sizes)])
@@ -29,27 +29,62 @@ def signal():
     return clicks(120, 6.0) + noise(6.0, std=0.05, seed=2)
 
 
+@pytest.mark.parametrize("beat", [False, True], ids=["3", "beat"])
 @pytest.mark.parametrize("sizes", [[1470], [4410], [7, 13, 101, 997, 1, 2], [44100]], ids=["1470", "4410", "primes", "1s"])
-def test_stream_equals_batch_for_any_block_size(signal, sizes):
-    got, s = stream(signal, sizes)
-    want = F.extract(signal, FS)
-    assert want.shape == (len(signal) // F.HOP_SAMPLES, 3)
+def test_stream_equals_batch_for_any_block_size(signal, sizes, beat):
+    got, s = stream(signal, sizes, beat=beat)
+    want = F.extract(signal, FS, beat=beat)
+    assert want.shape == (len(signal) // F.HOP_SAMPLES, 5 if beat else 3)
     assert s.n_outputs == len(want)
     assert np.array_equal(got, want)
 
 
-def test_stream_equals_batch_one_sample_at_a_time():
+@pytest.mark.parametrize("beat", [False, True], ids=["3", "beat"])
+def test_stream_equals_batch_one_sample_at_a_time(beat):
     x = clicks(120, 2.0) + noise(2.0, std=0.05, seed=4)
-    assert np.array_equal(stream(x, [1])[0], F.extract(x, FS))
+    assert np.array_equal(stream(x, [1], beat=beat)[0], F.extract(x, FS, beat=beat))
 
 
-def test_stream_equals_batch_for_random_blocks_at_48k():
+@pytest.mark.parametrize("beat", [False, True], ids=["3", "beat"])
+def test_stream_equals_batch_for_random_blocks_at_48k(beat):
     x = noise(6.0, fs=48_000, std=0.1, seed=6) + clicks(100, 6.0, fs=48_000)
     sizes = np.random.default_rng(0).integers(0, 44100, 50)  # includes empty pushes
-    got, _ = stream(x, sizes, fs=48_000)
-    want = F.extract(x, 48_000)
+    got, _ = stream(x, sizes, fs=48_000, beat=beat)
+    want = F.extract(x, 48_000, beat=beat)
     assert len(want) == (-(-len(x) * 147 // 160)) // F.HOP_SAMPLES
     assert np.array_equal(got, want)
+
+
+def test_beat_leaves_the_three_features_bitwise_unchanged(signal):
+    five = F.extract(signal, FS, beat=True)
+    assert np.array_equal(five[:, :3], F.extract(signal, FS))
+    assert F.FeatureStream(FS, beat=True).names == F.ALL_FEATURE_NAMES
+    assert F.ALL_FEATURE_NAMES == ("pulse_clarity", "flux_low", "flux_high", "beat_sin", "beat_cos")
+    fields = F.extract_all(signal, FS, beat=True)
+    assert np.array_equal(fields["beat_sin"], five[:, 3]) and np.array_equal(fields["beat_cos"], five[:, 4])
+    assert np.all(np.isfinite(five)) and np.abs(five[:, 3:]).max() <= 1.0
+
+
+def test_beat_stream_cleans_dirty_odd_channel_audio_as_batch():
+    x = clicks(110, 5.0) + noise(5.0, std=0.05, seed=9)
+    st = np.stack([x, -0.5 * x, 0.25 * x], axis=1)  # 3 channels
+    st[[10, 30000, 90000], 1] = [np.nan, np.inf, 1e300]
+    st[50000, 0] = -1e9  # clipped to -1
+    mono = st.mean(axis=1)  # channels are averaged first, then the mono sample is cleaned
+    mono[~np.isfinite(mono)] = 0.0
+    want = F.extract(np.clip(mono, -1.0, 1.0), FS, beat=True)
+    sizes = [1, 2205, 333, 4410, 7]
+    s = F.FeatureStream(FS, channels=3, beat=True)
+    out, p, i = [], 0, 0
+    while p < len(st):
+        k = sizes[i % len(sizes)]
+        out.append(s.push(st[p : p + k]))
+        p, i = p + k, i + 1
+    got = np.concatenate(out)
+    assert s.bad_samples == 2  # the NaN and the inf; 1e300 / 3 is finite and clipped to 1
+    assert np.all(np.isfinite(got))
+    assert np.array_equal(got, want)
+    assert np.array_equal(got, F.extract(st, FS, beat=True))
 
 
 def test_loud_to_silence_transition_in_short_pushes():
@@ -90,12 +125,13 @@ def test_non_finite_samples_become_zero_and_are_counted_in_both_paths():
     assert np.array_equal(F.extract(dirty, FS), got)
 
 
-def test_reset_starts_again_from_silence(signal):
-    s = F.FeatureStream(FS)
+@pytest.mark.parametrize("beat", [False, True], ids=["3", "beat"])
+def test_reset_starts_again_from_silence(signal, beat):
+    s = F.FeatureStream(FS, beat=beat)
     s.push(signal)
     s.reset()
     assert s.n_outputs == 0
-    assert np.array_equal(s.push(signal), F.extract(signal, FS))
+    assert np.array_equal(s.push(signal), F.extract(signal, FS, beat=beat))
 
 
 def test_align_to_frames_shifts_by_one_and_repeats_the_last_row():

@@ -32,7 +32,7 @@ TEMPERATURE, SIGMA_T, MODE = 0.5, 0.25, "follow"
 START = ["--mode", "generate", "--temperature", "1", "--sigma-temperature", "1e-4"]
 
 # Each step waits STEP_MS after the previous one: replies come within a frame (33 ms), the rest is
-# slack for a busy machine. Pd's delays run on the wall clock without -batch (docs: real-peers.md).
+# slack for a busy machine. Pd's delays run on the wall clock without -batch (docs/performance-notes.md, "Real peers").
 STEP_MS = 400
 DRIVER_STEPS = [
     f"dancer-mode {MODE} \\; dancer-temperature {TEMPERATURE} \\; dancer-sigma-temperature {SIGMA_T}",

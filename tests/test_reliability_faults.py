@@ -68,6 +68,7 @@ def _play_noise(tmp_path, seconds: float):
 @pytest.mark.peers
 @pytest.mark.skipif(shutil.which("jackd") is None or shutil.which("aplay") is None,
                     reason="jackd (jackd2) and aplay (alsa-utils) are needed")
+@pytest.mark.timing
 def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_path, tmp_path, no_gc):
     """`dancer run --audio mic` on a JACK dummy server: the server is stopped and started again.
 
@@ -220,6 +221,7 @@ def test_recording_stays_readable_when_the_process_is_signalled(random_model_pat
 # ---------------------------------------------------------------------------------------------
 # Starved of CPU
 
+@pytest.mark.timing
 def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_path, no_gc):
     """A hog process pinned to the engine's CPU, plus SIGSTOP for 0.3 s (a hard starve), while the
     engine runs in a child: overruns are counted and the frames after the stall keep the 30 Hz grid
@@ -273,6 +275,7 @@ def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_pat
     assert abs(gaps.mean() - PERIOD_S) < 0.004  # back on 30 Hz while still sharing its CPU with the hog
 
 
+@pytest.mark.timing
 def test_clock_overrun_jumps_to_the_next_future_deadline():
     """The clock itself: a 0.2 s stall counts one overrun and the next frames are a period apart."""
     clock = FrameClock(30)

@@ -140,6 +140,7 @@ def _timing(arrivals):
     return int((gaps > 2 * PERIOD_S).sum()), float(np.percentile(np.abs(dev), 99) * 1e3), float(gaps.max())
 
 
+@pytest.mark.timing
 def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_model_path, no_gc):
     proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4")
     arrivals = []

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -123,19 +124,29 @@ def test_accelerated_soak_no_growth_no_nan_still_dancing(random_model_path, tmp_
     assert np.asarray(feats[:, 1]).std() > 0  # the noise kept feeding the features
 
 
+REALTIME_S = float(os.environ.get("DANCER_SOAK_REALTIME_S") or 0)
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("DANCER_SOAK_REALTIME_S"), reason="set DANCER_SOAK_REALTIME_S=600 to run")
+@pytest.mark.timing
+@pytest.mark.skipif(not REALTIME_S, reason="set DANCER_SOAK_REALTIME_S=600 to run")
+@pytest.mark.timeout(REALTIME_S + 300)  # its own length plus the suite's 300 s for set-up and checks
 def test_real_time_soak(random_model_path, tmp_path):
     from engine.run import Recorder, build_engine
-    seconds = float(os.environ["DANCER_SOAK_REALTIME_S"])
+    seconds = REALTIME_S
     engine = build_engine(_opts(random_model_path, osc_out=["127.0.0.1:9"]))
     engine.recorder = Recorder(str(tmp_path / "rt.npy"))
     engine.source.start()
-    rss = []
-    engine.run(seconds=seconds, report=lambda e: rss.append(rss_kb()) if e.frame % 900 < 15 else None)
+    rss = []  # (frame, RSS kB) at every status callback (every 0.5 s)
+    t0 = time.perf_counter()
+    engine.run(seconds=seconds, report=lambda e: rss.append((e.frame, rss_kb())))
+    elapsed = time.perf_counter() - t0
     engine.control.close()
     engine.recorder.close()
     n = int(round(seconds * 30))
-    assert engine.frame >= n - engine.clock.overruns * 3 and rss[-1] - rss[1] < RSS_GROWTH_LIMIT_KB
+    assert elapsed >= 0.99 * seconds, elapsed  # real time: it ran its whole length
+    assert engine.frame >= n - engine.clock.overruns * 3
+    after_warm_up = next((kb for frame, kb in rss if frame >= 300), rss[0][1])  # from 10 s on
+    assert rss[-1][1] - after_warm_up < RSS_GROWTH_LIMIT_KB
     poses = np.load(tmp_path / "rt.npy")
     assert np.isfinite(poses).all()

@@ -1,4 +1,4 @@
-"""The polyphase resampler: chunk-invariant, causal, clean (docs/audio-features.md §4.7)."""
+"""The polyphase resampler: chunk-invariant, causal, clean (docs/features.md §4.7)."""
 
 from __future__ import annotations
 

@@ -279,6 +279,7 @@ def changed_pixels(a, b) -> int:
     return int((np.abs(a - b).max(axis=2) > 24).sum())
 
 
+@pytest.mark.timing
 def test_page_loads_clean_draws_within_a_second_and_gets_30_frames_per_second(page):
     page.wait_for_function("window.dancerViewer && window.dancerViewer.firstDrawMs !== null", timeout=3000)
     first_draw_ms = page.evaluate("window.dancerViewer.firstDrawMs")  # ms since navigation start
@@ -384,3 +385,125 @@ def test_run_view_serves_frames_and_non_loopback_view_needs_allow(random_model_p
         finally:
             if proc.poll() is None:
                 proc.kill()
+
+
+# ----- Host header (DNS rebinding), the beat, a finite frame rate ---------------------------------
+
+def raw_request(port: int, host: str | None, path: str = "/", origin: str | None = None, upgrade: bool = False) -> str:
+    """One HTTP/1.1 request over a raw socket with exactly these headers -> the status line."""
+    lines = [f"GET {path} HTTP/1.1"]
+    if host is not None:
+        lines.append(f"Host: {host}")
+    if origin is not None:
+        lines.append(f"Origin: {origin}")
+    if upgrade:
+        lines += ["Upgrade: websocket", "Connection: Upgrade", "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+                  "Sec-WebSocket-Version: 13"]
+    with socket.create_connection(("127.0.0.1", port), timeout=2) as s:
+        s.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        data = b""
+        while b"\r\n" not in data:
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+            data += chunk
+    return data.split(b"\r\n", 1)[0].decode()
+
+
+def test_forged_host_is_refused_dns_rebinding(live):
+    """A page at evil.test whose name re-binds to 127.0.0.1 is same-origin with itself: its Host
+    header is the only thing that gives it away."""
+    port = live.viewer.address[1]
+    evil = f"evil.test:{port}"
+    assert " 403 " in raw_request(port, evil, "/ws", origin=f"http://{evil}", upgrade=True)
+    assert " 403 " in raw_request(port, evil, "/")
+    assert " 403 " in raw_request(port, f"127.0.0.1:{port + 1 if port < 65535 else 1}", "/")  # another port
+    assert " 403 " in raw_request(port, None, "/")  # no Host at all
+    for good in (f"127.0.0.1:{port}", f"localhost:{port}", f"LOCALHOST:{port}", f"[::1]:{port}"):
+        assert " 200 " in raw_request(port, good, "/"), good
+    assert " 101 " in raw_request(port, f"localhost:{port}", "/ws", origin=f"http://localhost:{port}", upgrade=True)
+    assert live.viewer.host_allowed(f"127.0.0.1:{port}") and not live.viewer.host_allowed(f"127.0.0.1.evil.test:{port}")
+
+
+def test_allow_listed_addresses_and_the_view_name_are_accepted_hosts():
+    v = Viewer("127.0.0.1:0", allow=parse_allow("127.0.0.0/8,192.168.1.0/24")).start()
+    try:
+        port = v.address[1]
+        assert v.host_allowed(f"192.168.1.20:{port}") and not v.host_allowed(f"192.168.2.20:{port}")
+        assert not v.host_allowed(f"dancer.local:{port}")
+    finally:
+        v.close()
+    v = Viewer("localhost:0").start()
+    try:
+        assert v.host_allowed(f"localhost:{v.address[1]}")
+    finally:
+        v.close()
+
+
+@pytest.fixture(scope="module")
+def beat_live(tmp_path_factory):
+    """An engine with a random 5-feature (beat) model dancing to a looped 120 BPM click track."""
+    from engine.audio_io import write_wav
+    from engine.sources import FileSource
+    from export.onnx import export_checkpoint, random_checkpoint
+
+    folder = tmp_path_factory.mktemp("beat_view")
+    path = folder / "beat.onnx"
+    export_checkpoint(random_checkpoint(seed=1, beat=True), path, parity_steps=5)
+    t = np.arange(8 * 44_100) / 44_100
+    write_wav(folder / "clicks.wav", np.where((t % 0.5) < 0.005, 0.5 * np.sin(2 * np.pi * 2000 * t), 0.0), 44_100)
+    engine = Engine(DancerModel(path), MixtureSampler(seed=0), source=FileSource(str(folder / "clicks.wav"), loop=True),
+                    mode="follow", sigma_temperature=SIGMA)
+    viewer = Viewer("127.0.0.1:0").start().attach(engine)
+    state = {"stop": False}
+    thread = threading.Thread(target=engine.run, kwargs={"should_stop": lambda: state["stop"]}, daemon=True)
+    thread.start()
+    yield engine, viewer
+    state["stop"] = True
+    thread.join(2)
+    viewer.close()
+
+
+def test_view_shows_every_model_feature_and_a_pulse_on_each_beat(browser, beat_live):
+    engine, viewer = beat_live
+    with connect(f"ws://127.0.0.1:{viewer.address[1]}/ws") as ws:
+        hello = recv_json(ws, "hello")
+        assert hello["features"] == ["pulse_clarity", "flux_low", "flux_high", "beat_sin", "beat_cos"]
+        frame = next(m for m in iter(lambda: ws.recv(timeout=3), None) if isinstance(m, bytes))
+        f = np.frombuffer(frame, "<f8")
+        assert f.shape == (hello["frame_floats"],) == (11 + 5 + 66,) and np.isfinite(f).all()
+    pg = browser.new_page(viewport={"width": 1000, "height": 640})
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        pg.goto(f"http://127.0.0.1:{viewer.address[1]}/")
+        assert pg.locator("#features .feat").count() == 5 or pg.wait_for_function(
+            "document.querySelectorAll('#features .feat').length === 5", timeout=3000)
+        # the tracker locks within a few seconds of the looped clicks; then a pulse per beat (0.5 s)
+        pg.wait_for_function("window.dancerViewer.beats >= 4", timeout=15000)
+        b0, t0 = pg.evaluate("[window.dancerViewer.beats, performance.now()]")
+        pg.wait_for_timeout(3000)
+        b1, t1 = pg.evaluate("[window.dancerViewer.beats, performance.now()]")
+        rate = (b1 - b0) / ((t1 - t0) / 1000)
+        assert 1.5 <= rate <= 2.5, f"{rate:.2f} beats/s for 120 BPM"
+        bpm = float(pg.locator("#s-bpm").inner_text().split()[0])
+        assert bpm == pytest.approx(120.0, rel=0.02)
+        assert pg.locator("#fv-3").inner_text() not in ("–", "")
+    finally:
+        pg.close()
+    assert errors == []
+
+
+def test_frame_rate_readout_stays_finite_when_frames_arrive_in_a_burst(page):
+    page.wait_for_function("window.dancerViewer.frames > 3", timeout=3000)
+    # a burst: every arrival at the same instant (headless Chromium's virtual time), or too close
+    assert page.evaluate("window.dancerViewer.rate([5, 5, 5, 5])") == "–"
+    assert page.evaluate("window.dancerViewer.rate([0, 1, 2])") == "–"
+    assert page.evaluate("window.dancerViewer.rate([])") == "–"
+    assert float(page.evaluate("window.dancerViewer.rate(Array.from({length: 31}, (_, i) => 1000 * i / 30))")) == 30.0
+    page.evaluate("window.dancerViewer.arrivals = Array(31).fill(performance.now())")
+    page.wait_for_timeout(200)
+    for sel in ("#s-rx", "#s-fps"):
+        text = page.locator(sel).inner_text()
+        assert "Infinity" not in text and "NaN" not in text, (sel, text)
+    assert page.errors == []

@@ -1,0 +1,87 @@
+"""The body-plausibility rule: a pose whose *shape* leaves what the training data holds is bad output.
+
+The coordinate-range rule (engine.loop.good_rows) only sees single coordinates: a dancer folded
+into a crouch, head 2 cm above the root, has every coordinate inside its training range and
+passes it (measured on a model trained on real ballroom dance). This rule looks at the body as a
+whole, with a few distances and one angle that any dance keeps within bounds:
+
+    head_root_m     |head - root|            how far the head is from the pelvis (a fold shrinks it)
+    l_hand_root_m   |l_hand - root|          the reach of each limb (a limb pulled into the body,
+    r_hand_root_m   |r_hand - root|          or flung beyond what the skeleton did in training)
+    l_foot_root_m   |l_ankle - root|
+    r_foot_root_m   |r_ankle - root|
+    torso_up        cos(angle(neck - root, +Z))   1 upright, 0 lying, < 0 upside down
+
+Each measure's training range [lo, hi] is fitted on the training recordings (`fit_body_range`),
+stored in the model's metadata under `body_range`, and widened by a margin before it is applied:
+distances by BODY_MARGIN_FRACTION of their span but at least BODY_MARGIN_MIN_M, uprightness by
+UPRIGHT_MARGIN. A model without `body_range` (exported before this rule) has the rule off (`OFF`):
+its prime alone is one short recording, far narrower than the training set.
+
+Used by the live engine (a pose that breaks it resets the dancer, like a coordinate out of range)
+and by `dancer evaluate` (the "collapsed" fraction: generated frames that break it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.skeleton import INDEX
+
+BODY_MEASURES = ("head_root_m", "l_hand_root_m", "r_hand_root_m", "l_foot_root_m", "r_foot_root_m", "torso_up")
+_DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")
+BODY_MARGIN_FRACTION = 0.25  # of a distance's training span, each side
+BODY_MARGIN_MIN_M = 0.10  # metres: never tighter than this (a steady dancer's head-root span is ~2 cm)
+UPRIGHT_MARGIN = 0.25  # in cos: a dancer who leaned to 60 degrees in training may lean to ~70
+OFF = (np.full(len(BODY_MEASURES), -np.inf), np.full(len(BODY_MEASURES), np.inf))  # bounds of a model without body_range
+
+
+def body_measures(poses: np.ndarray) -> np.ndarray:
+    """poses (..., 66) or (..., 22, 3) metres -> (..., 6) float64 in BODY_MEASURES order."""
+    p = np.asarray(poses, np.float64)
+    p = p.reshape(p.shape[:-1] + (22, 3)) if p.shape[-1] == 66 else p
+    root = p[..., INDEX["root"], :]
+    out = np.empty(p.shape[:-2] + (len(BODY_MEASURES),))
+    for i, name in enumerate(_DISTANCE_JOINTS):
+        out[..., i] = np.linalg.norm(p[..., INDEX[name], :] - root, axis=-1)
+    spine = p[..., INDEX["neck"], :] - root
+    out[..., -1] = spine[..., 2] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-9)
+    return out
+
+
+def fit_body_range(poses: np.ndarray) -> dict:
+    """poses (T, 66) or (T, 22, 3) metres, finite -> {"names", "lo", "hi"}: the raw training range
+    of each measure (JSON-able; the margin is applied by `limits`, so it stays one rule)."""
+    m = body_measures(poses).reshape(-1, len(BODY_MEASURES))
+    return {"names": list(BODY_MEASURES), "lo": m.min(axis=0).tolist(), "hi": m.max(axis=0).tolist()}
+
+
+def check_body_range(body_range) -> None:
+    """ValueError naming the problem unless body_range is a fit_body_range dict."""
+    if not isinstance(body_range, dict) or list(body_range.get("names", [])) != list(BODY_MEASURES):
+        raise ValueError(f"body_range must name {', '.join(BODY_MEASURES)}")
+    lo = np.asarray(body_range.get("lo"), np.float64)
+    hi = np.asarray(body_range.get("hi"), np.float64)
+    if lo.shape != (len(BODY_MEASURES),) or hi.shape != lo.shape or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        raise ValueError(f"body_range lo and hi must be {len(BODY_MEASURES)} finite numbers each")
+    if np.any(hi < lo):
+        raise ValueError("body_range hi is below lo somewhere")
+
+
+def limits(body_range: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The rule's bounds, (6,) lo and (6,) hi, margins included."""
+    lo = np.asarray(body_range["lo"], np.float64)
+    hi = np.asarray(body_range["hi"], np.float64)
+    margin = np.maximum(BODY_MARGIN_FRACTION * (hi - lo), BODY_MARGIN_MIN_M)
+    margin[-1] = UPRIGHT_MARGIN
+    return lo - margin, hi + margin
+
+
+def plausible(poses: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """poses (B, 66) metres, bounds from `limits` -> (B,) bool: every measure within its bounds.
+    Non-finite poses are not plausible."""
+    p = np.asarray(poses, np.float64)
+    m = body_measures(p)
+    lo, hi = bounds
+    finite = np.isfinite(p.reshape(p.shape[0], -1)).all(axis=-1)
+    return finite & (m >= lo).all(axis=-1) & (m <= hi).all(axis=-1)

@@ -1,0 +1,90 @@
+"""The repository stands alone: nothing points outside it, and every document the code cites exists.
+
+The project's specifications live in docs/ (contract, features, architecture, security,
+performance-notes, audio-matters). A file citing docs/<name>.md must find it there, and a cited
+section (`docs/features.md §3.3`, `docs/contract.md, "Dataset folder"`) must be in that document.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+# Written in two parts so that this file does not match itself.
+OUTSIDE = ("../" + "shared", "shared" + "/docs")
+TEXT_SUFFIXES = {".py", ".md", ".sh", ".toml", ".txt", ".html", ".in", ".cfg", ".pd", ".service", ".json", ".csv", ""}
+IGNORED_DIRS = {".git", ".venv", "build", "data", "runs", "__pycache__", ".numba_cache", ".pytest_cache",
+                ".benchmarks", "demo-out"}
+
+CITE = re.compile(r"docs/([A-Za-z0-9_.-]+\.md)")
+SECTION = re.compile(r"docs/([A-Za-z0-9_.-]+\.md),? §(\d+(?:\.\d+)?)")
+NAMED = re.compile(r"docs/([A-Za-z0-9_.-]+\.md),? \"([^\"]+)\"")
+
+
+def project_files() -> list[Path]:
+    """The files git tracks, plus new ones not ignored; every file under ROOT outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+                             cwd=ROOT, capture_output=True, check=True, timeout=30).stdout
+        names = [n for n in out.decode().split("\0") if n]
+    except (OSError, subprocess.SubprocessError):
+        names = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
+                 if p.is_file() and not IGNORED_DIRS.intersection(p.relative_to(ROOT).parts)
+                 and not any(part.endswith(".egg-info") for part in p.relative_to(ROOT).parts)]
+    return [ROOT / n for n in names if (ROOT / n).is_file()]
+
+
+def text_files() -> dict[Path, str]:
+    texts = {}
+    for path in project_files():
+        if path.suffix not in TEXT_SUFFIXES:
+            continue
+        data = path.read_bytes()
+        if b"\0" in data:
+            continue
+        try:
+            texts[path] = data.decode("utf-8")
+        except UnicodeDecodeError:
+            continue
+    return texts
+
+
+def test_the_project_files_are_found():
+    names = {p.relative_to(ROOT).as_posix() for p in text_files()}
+    assert {"README.md", "pyproject.toml", "engine/features.py", "docs/contract.md"} <= names
+
+
+def test_nothing_points_outside_the_repository():
+    hits = [f"{path.relative_to(ROOT)}:{n}: {line.strip()}"
+            for path, text in text_files().items()
+            for n, line in enumerate(text.splitlines(), 1)
+            if any(bad in line for bad in OUTSIDE)]
+    assert not hits, "references outside the repository:\n" + "\n".join(hits)
+
+
+def test_every_cited_document_exists():
+    missing = [f"{path.relative_to(ROOT)}:{n}: docs/{name}"
+               for path, text in text_files().items()
+               for n, line in enumerate(text.splitlines(), 1)
+               for name in CITE.findall(line)
+               if not (ROOT / "docs" / name).is_file()]
+    assert not missing, "cited documents missing from docs/:\n" + "\n".join(missing)
+
+
+def test_every_cited_section_exists():
+    docs = {p.name: p.read_text(encoding="utf-8") for p in (ROOT / "docs").glob("*.md")}
+    missing, checked = [], 0
+    for path, text in text_files().items():
+        for n, line in enumerate(text.splitlines(), 1):
+            checked += len(SECTION.findall(line)) + len(NAMED.findall(line))
+            for name, number in SECTION.findall(line):
+                heading = re.compile(rf"^#+ {re.escape(number)}[. ]", re.M)
+                if name in docs and not heading.search(docs[name]):
+                    missing.append(f"{path.relative_to(ROOT)}:{n}: docs/{name} §{number}")
+            for name, title in NAMED.findall(line):
+                if name in docs and title not in docs[name]:
+                    missing.append(f"{path.relative_to(ROOT)}:{n}: docs/{name} \"{title}\"")
+    assert checked >= 10  # the code cites sections (features.md §3.3, contract.md "Dataset folder", ...)
+    assert not missing, "cited sections not found:\n" + "\n".join(missing)
