@@ -98,6 +98,7 @@ class TorchStep:
         torch.set_num_threads(int(threads))
         self.torch, self.net, self.inner = torch, net.float().eval(), onnx_model
         self.hidden, self.mixtures, self.n_features = onnx_model.hidden, onnx_model.mixtures, onnx_model.n_features
+        self.features = onnx_model.features
         self.prime_poses, self.prime_features = onnx_model.prime_poses, onnx_model.prime_features
         self.pose_min, self.pose_max = onnx_model.pose_min, onnx_model.pose_max
         self.bone_lengths = onnx_model.bone_lengths

@@ -18,15 +18,15 @@ linear in x, which keeps the NLL's gradient well conditioned as sigma shrinks, a
 collapsing onto a single training point. For x > 0 it grows linearly rather than exponentially,
 so a large activation cannot blow sigma up.
 
-`residual=True` (the small preset) makes the head predict each component's mean *relative to the
+`residual=True` (the small and paper presets) makes the head predict each component's mean *relative to the
 input pose*: mu = pose_t + head. The graph's outputs are unchanged (mu is still the absolute next
 pose in normalised units), but the untrained network starts at the hold-last-pose predictor instead
 of at an arbitrary pose. At 30 Hz the next pose is within ~0.03 normalised units of the current one,
 so a plain head spends most of a CPU training budget learning the identity, and a short run never
 reaches even constant-velocity extrapolation's likelihood (measured: val NLL -54 nats/frame after
-6 epochs against constant velocity's -209). The paper preset keeps the paper's absolute head.
+6 epochs against constant velocity's -209). Preset `paper-original` keeps the paper's absolute head.
 
-`standardise=True` (the small preset) adds fixed, training-set scales inside the network: the LSTM
+`standardise=True` (the small and paper presets) adds fixed, training-set scales inside the network: the LSTM
 sees each input (min-max pose, normalised features) as a z-score, and the head's mean offset and
 sigma are in units of each coordinate's frame-to-frame change. The min-max pose changes by only
 ~0.03 per frame, so with the default initialisation the first layer cannot resolve velocity and
@@ -67,8 +67,12 @@ class MDRNNConfig:
 
 
 PRESETS: dict[str, MDRNNConfig] = {
-    # Wallace et al. 2020: 1024/512/256, K = 3 -> 8.53 M parameters with 69 inputs (the paper's 8.5 M).
-    "paper": MDRNNConfig(hidden=(1024, 512, 256), mixtures=3, preset="paper"),
+    # Wallace et al. 2020's size: 1024/512/256, K = 3 -> 8.53 M parameters with 69 inputs (the paper's
+    # 8.5 M), with the same head as `small` (residual means, training-set scales: the recipe's head;
+    # the paper's absolute head scored below hold-last-pose after 6 CPU epochs). `paper-original` is
+    # the paper's model exactly, absolute head and all, for reproducing it.
+    "paper": MDRNNConfig(hidden=(1024, 512, 256), mixtures=3, preset="paper", residual=True, standardise=True),
+    "paper-original": MDRNNConfig(hidden=(1024, 512, 256), mixtures=3, preset="paper-original"),
     # The shipped default: the paper's shape at a quarter of the width, 0.61 M parameters, 2.4 MB
     # of fp32 weights. On 2 CPU cores it processes ~10^4 frames/s in training, so a useful number of
     # passes over the synthetic dataset fits in ~20 minutes, and one ONNX step costs well under a

@@ -110,8 +110,10 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
     return "\n".join(lines)
 
 
-def write_model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_parameters: int) -> Path:
-    """Write models/NAME.md next to models/NAME.onnx; returns its path."""
+def write_model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_parameters: int,
+                     notes: str | None = None) -> Path:
+    """Write models/NAME.md next to models/NAME.onnx (with `notes`, Markdown, appended); returns its path."""
     path = Path(report["path"]).with_suffix(".md")
-    path.write_text(model_card(checkpoint, checkpoint_path, report, n_parameters))
+    text = model_card(checkpoint, checkpoint_path, report, n_parameters)
+    path.write_text(text if not notes else text.rstrip("\n") + "\n\n" + notes.strip("\n") + "\n")
     return path

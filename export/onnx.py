@@ -481,6 +481,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parity-steps", type=int, default=PARITY_STEPS,
                         help="length of the torch-vs-onnxruntime check rollout, frames")
     parser.add_argument("--no-card", action="store_true", help="do not write the model card NAME.md next to the model")
+    parser.add_argument("--card-notes", default=None, metavar="FILE.md",
+                        help="Markdown appended to the model card (the experiments that chose the recipe, limits)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -488,6 +490,12 @@ def main(args: argparse.Namespace) -> int:
 
     checkpoint = load_checkpoint(args.checkpoint)
     _check_checkpoint(checkpoint, str(args.checkpoint))
+    notes = None
+    if args.card_notes is not None:
+        try:
+            notes = Path(args.card_notes).read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{args.card_notes}: cannot read the card notes ({type(exc).__name__})") from None
     try:
         report = export_checkpoint(checkpoint, args.out, int8=args.int8, opset=args.opset,
                                    parity_steps=args.parity_steps, verbose=True)
@@ -495,7 +503,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"dancer export: error: {exc}", file=sys.stderr)
         return 1
     if not args.no_card:
-        card = write_model_card(checkpoint, args.checkpoint, report, report["parameters"])
+        card = write_model_card(checkpoint, args.checkpoint, report, report["parameters"], notes=notes)
         print(f"wrote {card}")
     parity = report["parity"]
     int8 = f", int8 mu parity {parity['int8']['mu']:.2e}" if "int8" in parity else ""

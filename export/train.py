@@ -118,12 +118,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-condition", default=None, metavar="GT,GEN",
                         help="auto-conditioning: alternate GT true-input frames with GEN frames fed the model's "
                              "own prediction, e.g. 5,5 (default off)")
+    parser.add_argument("--pose-noise-walk", type=float, default=0.0, metavar="S",
+                        help="drift noise on input poses: an OU walk (1 s memory) whose per-frame step is S x each "
+                             "coordinate's per-frame change; targets stay clean (default 0: off)")
     parser.add_argument("--yaw-augment", action=argparse.BooleanOptionalAction, default=False,
                         help="rotate every training window about the vertical by a random angle, and fit the pose "
                              "range over every heading (export/augment.py)")
     parser.add_argument("--auto-condition-feed", choices=("mean", "sample"), default="mean",
                         help="what a GEN frame is fed: the most likely component's mean plus pose noise "
                              "(default), or a draw from the mixture as generation feeds back")
+    parser.add_argument("--auto-condition-loss", choices=("nll", "mse"), default="nll",
+                        help="how GEN frames are scored: the mixture NLL like every frame (default), or the squared "
+                             "error of the mixture mean in units of the per-frame change (spreads learned on GT frames only)")
     parser.add_argument("--auto-condition-warmup", type=float, default=0.0, metavar="EPOCHS",
                         help="ramp GEN linearly from 0 to its value over this many epochs of updates (default 0)")
 
@@ -214,6 +220,52 @@ def rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_frames: int,
             last_pi, last_mu, last_sigma, state = model.step(torch.cat([pose, x[:, u, pose.shape[-1]:]], dim=-1), state)
             pis.append(last_pi.unsqueeze(1)), mus.append(last_mu.unsqueeze(1)), sigmas.append(last_sigma.unsqueeze(1))
     return torch.cat(pis, dim=1), torch.cat(mus, dim=1), torch.cat(sigmas, dim=1)
+
+
+WALK_TAU_FRAMES = 30.0  # frames: the drift noise's memory (1 s), a free run's error accumulates over ~that
+
+
+def drift_noise(shape, step_scale: torch.Tensor, tau_frames: float = WALK_TAU_FRAMES, device=None) -> torch.Tensor:
+    """Drift noise (B, T, D) for `--pose-noise-walk`: per window and coordinate, an
+    Ornstein-Uhlenbeck walk d_t = a d_{t-1} + step_scale * N(0, 1), a = exp(-1 / tau_frames), started
+    from its stationary spread. It is what sampling errors add up to when a model is fed its own
+    poses: slow, correlated, growing over tens of frames, unlike i.i.d. noise, which an LSTM can
+    average away. Added to the input poses with the targets left clean, it teaches the mean to steer
+    a drifted pose back (the model cannot copy its input; it must know where the dance should be).
+    step_scale (D,) normalised units per frame (train.py: --pose-noise-walk x the per-frame change)."""
+    b, t = shape
+    a = math.exp(-1.0 / tau_frames)
+    steps = torch.randn(b, t, step_scale.shape[0], device=device) * step_scale
+    out = torch.empty_like(steps)
+    d = steps[:, 0] / math.sqrt(1.0 - a * a)  # stationary start
+    for i in range(t):
+        d = a * d + steps[:, i] if i else d
+        out[:, i] = d
+    return out
+
+
+def gen_mask(n_frames: int, gt_frames: int, gen_frames: int, device=None) -> torch.Tensor:
+    """(n_frames,) bool: which frames of `rollout`'s cycle are GEN frames (fed the model's own pose)."""
+    t = torch.arange(n_frames, device=device)
+    return (t % (gt_frames + gen_frames)) >= gt_frames if gen_frames else torch.zeros(n_frames, dtype=torch.bool, device=device)
+
+
+def closed_loop_loss(pi_logits, mu, sigma, target, gen: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """(summed loss, frames) for --auto-condition-loss mse: the mixture NLL on GT frames, and on GEN
+    frames (`gen` (T,) bool) half the squared error of the mixture's mean in units of `scale` (66,),
+    each coordinate's per-frame change (Zhou et al.'s regression loss). Why not the NLL there too:
+    from its own drifted pose the true next pose is far, and the NLL answers by widening every sigma,
+    which sampling then feeds back as noise (measured: in-range fraction of 30 s free runs 0.64 ->
+    0.01 after one epoch of NLL-scored sampled feedback). The spreads are learned from true history
+    only; the means also learn to steer back.
+    pi_logits (B, T, K), mu (B, T, K, D), sigma (B, T, K, D), target (B, T, D)."""
+    nll_sum, n_gt = mdn_nll_sum(pi_logits[:, ~gen], mu[:, ~gen], sigma[:, ~gen], target[:, ~gen])
+    if not bool(gen.any()):
+        return nll_sum, n_gt
+    w = torch.softmax(pi_logits[:, gen], dim=-1).unsqueeze(-1)
+    mean = (w * mu[:, gen]).sum(-2)
+    mse_sum = 0.5 * (((mean - target[:, gen]) / scale) ** 2).sum()
+    return nll_sum + mse_sum, n_gt + int(gen.sum()) * target.shape[0]
 
 
 class Rollout(nn.Module):
@@ -473,6 +525,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--lr-decay must be in (0, 1]")
     if not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):
         raise UsageError("--pose-noise must be a non-negative number")
+    if not (args.pose_noise_walk >= 0 and math.isfinite(args.pose_noise_walk)):
+        raise UsageError("--pose-noise-walk must be a non-negative number")
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise UsageError("--max-minutes must be positive")
     parse_auto_condition(args.auto_condition)
@@ -617,6 +671,9 @@ def _train(args: argparse.Namespace) -> int:
               # the body shapes training holds: the engine's plausibility rule (engine.plausibility)
               "body_range": fit_body_range(np.concatenate([r.motion.reshape(-1, 66) for r in train]))}
     budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
+    # the drift noise's step: --pose-noise-walk x each coordinate's per-frame change (normalised units)
+    step_std = np.concatenate([np.diff(norms.frames(r.motion, r.features)[:, :66], axis=0) for r in train]).std(0)
+    walk_scale = torch.as_tensor(args.pose_noise_walk * np.maximum(step_std, 1e-4), dtype=torch.float32, device=device)
     gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
     warmup_steps = args.auto_condition_warmup * len(loader)
     hand_flux_lag_s = _hand_flux_lag_s(dataset.manifest)
@@ -641,11 +698,21 @@ def _train(args: argparse.Namespace) -> int:
             noise = None
             if args.pose_noise > 0:  # lean less on exact history, more on the audio (docs/audio-matters.md)
                 noise = args.pose_noise * torch.randn_like(x[..., :66])
+            if args.pose_noise_walk > 0:  # the drift a free run accumulates, which the model must undo
+                walk = drift_noise(x.shape[:-1], walk_scale, WALK_TAU_FRAMES, device)
+                noise = walk if noise is None else noise + walk
+            if noise is not None:
                 x = torch.cat([x[..., :66] + noise, x[..., 66:]], dim=-1)
-            pi, mu, sigma = ddp(x, gt_frames, gen_frames_at(step, gen_max, warmup_steps), noise, args.auto_condition_feed)
+            gen_now = gen_frames_at(step, gen_max, warmup_steps)
+            pi, mu, sigma = ddp(x, gt_frames, gen_now, noise, args.auto_condition_feed)
             s, n = mdn_nll_sum(pi, mu, sigma, y)
+            loss = s
+            if args.auto_condition_loss == "mse" and gen_now:
+                scale = model.out_scale if cfg.standardise else torch.ones(y.shape[-1], device=device)
+                loss, n = closed_loop_loss(pi, mu, sigma, y, gen_mask(y.shape[1], gt_frames, gen_now, device), scale)
+                s = s.detach()  # the logged train NLL stays the NLL of every frame
             optimizer.zero_grad(set_to_none=True)
-            (s / n).backward()
+            (loss / n).backward()
             grad_norm = nn.utils.clip_grad_norm_(model.parameters(), GRAD_CLIP_NORM)
             # Every rank sees the same global numbers, so all stop together on a non-finite loss.
             g_loss, g_frames, g_bad = _all_sum([s.item(), float(n), float(not torch.isfinite(grad_norm))],
