@@ -61,7 +61,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         f"{'mean relative to the input pose' if cfg.get('residual') else 'absolute mean'}; "
         f"{n_parameters:,} parameters.",
         f"- **File:** {report['bytes'] / 1e6:.2f} MB, quantisation `{report['quantization']}`, opset "
-        f"{report.get('opset', 17)}; inputs `frame` (66 + 3) and the LSTM states, contract names.",
+        f"{report.get('opset', 17)}; inputs `frame` (66 + {len(checkpoint.get('features') or [1, 2, 3])}) and the LSTM states, contract names.",
         f"- **Trained on:** `{dataset.get('id', 'unknown')}` "
         f"({', '.join(f'{len(v) if isinstance(v, list) else v} {k}' for k, v in splits.items())} recordings), "
         f"features {checkpoint.get('features')}, {checkpoint.get('fps')} fps.",
@@ -88,11 +88,16 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
                       f"{100 * parity['speed_rel_bound']:.0f} %)."]
     if rows:
         lines += ["", "## Learning curve", "",
-                  "| epoch | train NLL | val NLL | val NLL, shuffled audio | seconds |", "|---|---|---|---|---|"]
+                  "| epoch | train NLL | val NLL | val NLL, shuffled audio | free run in range | free-run speed ÷ data | seconds |",
+                  "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['epoch']} | {_fmt(r.get('train_nll'), 2)} | {_fmt(r.get('val_nll'), 2)} | "
-                  f"{_fmt(r.get('val_nll_shuffled_audio'), 2)} | {_fmt(r.get('seconds'), 0)} |" for r in rows]
+                  f"{_fmt(r.get('val_nll_shuffled_audio'), 2)} | {_fmt(r.get('val_gen_in_range'), 2)} | "
+                  f"{_fmt(r.get('val_gen_speed_ratio'), 2)} | {_fmt(r.get('seconds'), 0)} |" for r in rows]
         lines += ["", "A shuffled-audio NLL equal to the val NLL means the model's next-pose prediction does not "
-                      "use the audio (docs/audio-matters.md)."]
+                      "use the audio (docs/audio-matters.md). The free-run columns are the closed-loop check "
+                      "(export/train.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
+                      "the fraction of frames within the engine's divergence margin and its speed over the "
+                      "recording's."]
     lines += [
         "",
         "## Reproduce",

@@ -34,14 +34,20 @@ Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
 updates at any world size up to float rounding. Rank 0 alone writes files.
 
-Defaults are sized for the small preset on the synthetic dataset (47 training recordings of 1800
-frames) on 2 CPU cores: stride 20 gives 3525 windows of 300 frames, 1.06 M frames per epoch,
-about 2.2 minutes per epoch at one thread (~8 000 frames/s measured on an idle core; ~13 000
-with --threads 2); 10 epochs fit in ~22 minutes. Stride 1 (the paper's 70 500 windows) would be
-20x longer per epoch for the same number of updates per minute. Pose noise 0.003 (normalised
-units) is a tenth of the synthetic data's per-frame change (std 0.03): enough that the model cannot
-copy exact history, small enough that it can still beat constant-velocity extrapolation. (0.02-0.05
-made every sigma wider than the per-frame change: val NLL -54 against constant velocity's -209.)
+The defaults are the recipe chosen by measuring free-running generation (models/default.md has the
+table of every experiment): batch 8 sequences of 300 frames (10 s) every 20 frames, Adam at 1e-3
+decayed by 0.9 per epoch, pose noise 0.003, the small preset's residual standardised head. On the
+synthetic dataset (47 training recordings of 1800 frames) an epoch is 3525 windows, 1.06 M frames,
+~70 s at one thread on a 2-core Xeon (AVX-512, AMX), so 30 epochs are ~35 minutes. Measured against
+it, at the same 14-minute budget: 100-frame sequences gave 4x the FID_k of the free runs (x120 vs
+x31 the recordings') and weaker couplings; pose noise 0.01 (i.i.d.) 4x the resets per minute; drift
+noise (--pose-noise-walk 0.3) 3x; heading augmentation (--yaw-augment) 2x; auto-conditioning fed
+samples and scored by the NLL widened every sigma (free runs in range 0.64 -> 0.01 after an epoch);
+auto-conditioning 5,10 with the MSE GEN loss, fine-tuning a trained model, no better (9 resets a
+minute against 8). Pose noise 0.003 (normalised units) is a tenth of the synthetic data's per-frame
+change (std 0.03): enough that the model cannot copy exact history, small enough that it can still
+beat constant-velocity extrapolation. (0.02-0.05 made every sigma wider than the per-frame change:
+val NLL -54 against constant velocity's -209.)
 """
 
 from __future__ import annotations
@@ -87,16 +93,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the audio features the model hears, in order (default pulse_clarity,flux_low,"
                              "flux_high; the beat: add beat_sin,beat_cos); written into the model's metadata")
     parser.add_argument("--out", required=True, help="run folder for checkpoints, metrics and plots")
-    parser.add_argument("--epochs", type=int, default=10, help="most epochs to run (default 10)")
+    parser.add_argument("--epochs", type=int, default=30, help="most epochs to run (default 30)")
     parser.add_argument("--patience", type=int, default=10,
                         help="stop after this many epochs without a better validation NLL (the paper's 10)")
-    parser.add_argument("--batch-size", type=int, default=32, help="global batch of sequences (default 32)")
-    parser.add_argument("--seq-len", type=int, default=300, help="frames per training sequence (default 300)")
+    parser.add_argument("--batch-size", type=int, default=8, help="global batch of sequences (default 8)")
+    parser.add_argument("--seq-len", type=int, default=300,
+                        help="frames per training sequence (default 300: 10 s; 100 gave a free run 4x further from "
+                             "the recordings' FID_k)")
     parser.add_argument("--stride", type=int, default=20, help="frames between window starts (default 20; 1 = paper)")
-    parser.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default 2e-3)")
-    parser.add_argument("--lr-decay", type=float, default=1.0,
-                        help="multiply the learning rate by this each epoch (default 1: constant); "
-                             "0.8 reaches the millimetre precision a 30 Hz next-pose model needs in fewer epochs")
+    parser.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
+    parser.add_argument("--lr-decay", type=float, default=0.9,
+                        help="multiply the learning rate by this each epoch (default 0.9; 1: constant): "
+                             "the millimetre precision a 30 Hz next-pose model needs comes in fewer epochs")
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda (default auto)")
     parser.add_argument("--seed", type=int, default=0, help="seed for weights, shuffling and noise")
     parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
@@ -121,6 +129,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pose-noise-walk", type=float, default=0.0, metavar="S",
                         help="drift noise on input poses: an OU walk (1 s memory) whose per-frame step is S x each "
                              "coordinate's per-frame change; targets stay clean (default 0: off)")
+    parser.add_argument("--select", choices=("nll", "free-run"), default="nll",
+                        help="which epoch becomes best.pt: the lowest validation NLL (default) or the best "
+                             "free-run score of the closed-loop check")
     parser.add_argument("--yaw-augment", action=argparse.BooleanOptionalAction, default=False,
                         help="rotate every training window about the vertical by a random angle, and fit the pose "
                              "range over every heading (export/augment.py)")
@@ -242,6 +253,20 @@ def drift_noise(shape, step_scale: torch.Tensor, tau_frames: float = WALK_TAU_FR
         d = a * d + steps[:, i] if i else d
         out[:, i] = d
     return out
+
+
+def select_score(select: str, val_nll: float, in_range: float | None, speed_ratio: float | None) -> float:
+    """Which epoch becomes best.pt (higher is better). "nll": the lowest validation NLL. "free-run":
+    the closed-loop check, in_range x min(speed ratio, 1 / speed ratio), so a frozen or jittering
+    model that stays in range by barely moving scores low; NLL breaks ties (it is -inf without the
+    check, when no validation recording is long enough, and then NLL alone decides). Not the
+    default: longer teacher-forced training lowered the validation NLL while this check got worse
+    (in range 0.53 at epoch 12, 0.19 at epoch 32 of the default recipe), yet `dancer evaluate`
+    under the engine's rules found the epoch-32 model resetting less (6.2 against 7.9 a minute) and
+    closer by FID_k (29x against 31x): 16 bare 30 s runs are too few to choose an epoch by."""
+    if select == "nll" or in_range is None or speed_ratio is None or not speed_ratio > 0:
+        return -val_nll if select == "nll" else -1e9 - val_nll
+    return in_range * min(speed_ratio, 1.0 / speed_ratio) - 1e-6 * val_nll
 
 
 def gen_mask(n_frames: int, gt_frames: int, gen_frames: int, device=None) -> torch.Tensor:
@@ -635,7 +660,7 @@ def _train(args: argparse.Namespace) -> int:
     model = model.to(device)
     optimizer = (torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
                  if args.weight_decay > 0 else torch.optim.Adam(model.parameters(), lr=args.lr))
-    epoch, step, best_val, bad_epochs = 0, 0, math.inf, 0
+    epoch, step, best_val, bad_epochs, best_score = 0, 0, math.inf, 0, -math.inf
     if resume_ckpt is not None:
         model.load_state_dict(resume_ckpt["model"])
         optimizer.load_state_dict(resume_ckpt["optimizer"])
@@ -643,6 +668,7 @@ def _train(args: argparse.Namespace) -> int:
             group["lr"] = args.lr  # --lr on a resumed run sets the new rate
         epoch, step = resume_ckpt["epoch"], resume_ckpt["step"]
         best_val, bad_epochs = resume_ckpt["best_val_nll"], resume_ckpt.get("bad_epochs", 0)
+        best_score = resume_ckpt.get("best_select_score", -math.inf)
         torch.set_rng_state(resume_ckpt["rng"]["torch"])
     log(f"dancer train: preset {cfg.preset}, {count_parameters(model):,} parameters, hidden {list(cfg.hidden)}, "
         f"K={cfg.mixtures}; {len(train_set)} training sequences of {args.seq_len} frames (stride {args.stride}), "
@@ -750,6 +776,9 @@ def _train(args: argparse.Namespace) -> int:
             break
         improved = val_nll < best_val
         best_val, bad_epochs = (val_nll, 0) if improved else (best_val, bad_epochs + 1)
+        score = select_score(args.select, val_nll, in_range, speed_ratio)
+        selected = score > best_score
+        best_score = score if selected else best_score
         row = {"epoch": epoch, "train_nll": train_nll, "val_nll": val_nll, "val_nll_shuffled_audio": val_shuf,
                "val_gen_hand_flux_r": gen_r, "val_gen_hand_flux_r_shuffled_audio": gen_r_shuf,
                "val_gen_in_range": in_range, "val_gen_speed_ratio": speed_ratio,
@@ -758,8 +787,9 @@ def _train(args: argparse.Namespace) -> int:
         if is_main:
             ckpt = {"config": asdict(cfg), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
                     "epoch": epoch, "step": step, "best_val_nll": best_val, "val_nll": val_nll,
+                    "best_select_score": best_score, "select": args.select,
                     "bad_epochs": bad_epochs, "rng": {"torch": torch.get_rng_state()}, **static}
-            if improved:
+            if selected:
                 _save(ckpt, out / "best.pt")
             _save(ckpt, out / "last.pt")
             _write_metrics(rows, metrics_path)
@@ -769,11 +799,13 @@ def _train(args: argparse.Namespace) -> int:
                        + (f"  free-run hand~flux r {gen_r:+.2f} (shuffled {gen_r_shuf:+.2f})"
                           if gen_r is not None else "")
                        + (f"  free-run in range {in_range:.2f}, speed x{speed_ratio:.2f}" if in_range is not None else "")
-                       + f"  {row['seconds']:.0f} s{'  *best' if improved else ''}")
+                       + f"  {row['seconds']:.0f} s{'  *best' if selected else ''}")
     if is_main and status == 0:
         why = ("time budget spent" if out_of_time else
                f"no improvement for {args.patience} epochs" if bad_epochs >= args.patience else "epochs done")
-        log(f"dancer train: {why} after epoch {epoch}; best val NLL {best_val:.3f} -> {out / 'best.pt'}")
+        log(f"dancer train: {why} after epoch {epoch}; best val NLL {best_val:.3f}; best.pt is the epoch with the "
+            + ("lowest validation NLL" if args.select == "nll" else "best free-run score (in range x speed match)")
+            + f" -> {out / 'best.pt'}")
     if world > 1:
         torch.distributed.destroy_process_group()
     return status

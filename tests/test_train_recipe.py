@@ -75,3 +75,14 @@ def test_training_with_the_recipe_options_writes_the_closed_loop_columns_and_a_b
     from engine.plausibility import BODY_MEASURES, check_body_range
     check_body_range(ckpt["body_range"])
     assert ckpt["body_range"]["names"] == list(BODY_MEASURES)
+
+
+def test_select_score_prefers_a_dancer_that_stays_in_range_at_the_data_speed():
+    frozen = tr.select_score("free-run", -300.0, 1.0, 0.1)  # in range by barely moving
+    jitter = tr.select_score("free-run", -300.0, 0.97, 6.0)  # in range, six times too fast
+    dancing = tr.select_score("free-run", -280.0, 0.6, 1.0)
+    assert dancing > frozen and dancing > jitter
+    # the NLL alone decides with --select nll, and when the check could not run
+    assert tr.select_score("nll", -300.0, 0.1, 1.0) > tr.select_score("nll", -280.0, 0.9, 1.0)
+    assert tr.select_score("free-run", -300.0, None, None) > tr.select_score("free-run", -280.0, None, None)
+    assert dancing > tr.select_score("free-run", -300.0, None, None)
