@@ -140,7 +140,8 @@ def torch_net(checkpoint: dict | None, model):
     """An MDRNN for the baseline: the checkpoint's, else random weights of the model's shape."""
     from export.onnx import build_model, random_checkpoint
     if checkpoint is None:
-        checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures)
+        checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures,
+                                       beat=list(model.features[3:]) == ["beat_sin", "beat_cos"])
     return build_model(checkpoint)
 
 
