@@ -115,12 +115,14 @@ def good_rows(units: np.ndarray, margin: np.ndarray, bad_input: np.ndarray) -> n
             & (units >= -margin).all(axis=1) & (units <= 1.0 + margin).all(axis=1))
 
 
-def good_output(model, units: np.ndarray, margin: np.ndarray, bad_input: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def good_output(units: np.ndarray, poses_m: np.ndarray, body_bounds, margin: np.ndarray,
+                bad_input: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The whole bad-output rule, shared by the engine and `dancer evaluate`: units (B, 66)
-    sampled -> (good (B,) bool, plausible (B,) bool). good = the coordinate rule (good_rows) and
-    the body-plausibility rule (engine.plausibility, the model's `body_bounds`) both hold;
-    plausible is the body rule alone, so a caller can count collapses apart from range exits."""
-    body_ok = plausible(model.decode(units), model.body_bounds)
+    sampled and the same poses decoded, poses_m (B, 66) metres (the caller decodes once and keeps
+    them) -> (good (B,) bool, plausible (B,) bool). good = the coordinate rule (good_rows) and the
+    body-plausibility rule (engine.plausibility, the model's `body_bounds`) both hold; plausible is
+    the body rule alone, so a caller can count collapses apart from range exits."""
+    body_ok = plausible(poses_m, body_bounds)
     return good_rows(units, margin, bad_input) & body_ok, body_ok
 
 
@@ -278,8 +280,9 @@ class Engine:
         if self.bone_lock:
             finite = np.isfinite(units).all(axis=1)
             units[finite] = self.model.project(units[finite])
-        good, _ = self._good_rows(units)
-        poses[good] = self.model.decode(units)[good]
+        decoded = self.model.decode(units)
+        good, _ = self._good_rows(units, decoded)
+        poses[good] = decoded[good]
         self._snapshot = (self.model.state, poses.copy())
         self._set_poses(poses)
         self.follow_index = 0
@@ -317,10 +320,10 @@ class Engine:
 
     # ----- one frame --------------------------------------------------------------------------
 
-    def _good_rows(self, units: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """units (B, 66) -> (good (B,), plausible (B,)): good_output with this engine's model,
-        margin and sampler."""
-        return good_output(self.model, units, self._margin_units, self.sampler.last_bad)
+    def _good_rows(self, units: np.ndarray, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """units (B, 66), poses_m (B, 66) metres (the same, decoded) -> (good (B,), plausible (B,)):
+        good_output with this engine's model, margin and sampler."""
+        return good_output(units, poses_m, self.model.body_bounds, self._margin_units, self.sampler.last_bad)
 
     def _restore(self, bad: np.ndarray) -> None:
         """Put the snapshot state back for the dancers flagged in bad (B,) bool."""
@@ -349,15 +352,16 @@ class Engine:
         if self.bone_lock:
             finite = np.isfinite(units).all(axis=1)
             units[finite] = self.model.project(units[finite])
-        good, body_ok = self._good_rows(units)
+        decoded = self.model.decode(units)  # (B, 66) metres: once, for the rule and what is fed back
+        good, body_ok = self._good_rows(units, decoded)
         if good.all():
-            self.model_poses = self.model.decode(units)
+            self.model_poses = decoded
         else:
             bad = ~good
             self.stats["resets"] += int(bad.sum())
             self.stats["collapses"] += int((~body_ok).sum())
             self._restore(bad)
-            poses = self.model.decode(units) if good.any() else self.model_poses.copy()
+            poses = decoded if good.any() else self.model_poses.copy()
             poses[bad] = self._snapshot[1][bad]  # state and pose go back together
             self.model_poses = poses
             self.glide.start(bad, self.last_poses)

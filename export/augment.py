@@ -32,14 +32,14 @@ def rotate_yaw(poses, theta):
     """poses (..., 66) metres (numpy or torch), theta (...) radians, broadcast over the leading axes
     -> the poses rotated by theta about the vertical (Z) axis through the root."""
     xyz = poses.reshape(*poses.shape[:-1], 22, 3)
-    c, s = np.cos(theta), np.sin(theta)
-    if not isinstance(poses, np.ndarray):  # torch
+    if isinstance(poses, np.ndarray):
+        c, s, out = np.cos(theta), np.sin(theta), xyz.copy()
+    else:  # torch
         import torch
         theta = torch.as_tensor(theta, dtype=poses.dtype)
-        c, s = torch.cos(theta), torch.sin(theta)
+        c, s, out = torch.cos(theta), torch.sin(theta), xyz.clone()
     c, s = c[..., None], s[..., None]
     x, y = xyz[..., 0], xyz[..., 1]
-    out = xyz.clone() if not isinstance(poses, np.ndarray) else xyz.copy()
     out[..., 0] = c * x - s * y
     out[..., 1] = s * x + c * y
     return out.reshape(poses.shape)

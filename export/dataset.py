@@ -246,8 +246,11 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
         # yaw_augment: each item is its window rotated about the vertical by an angle drawn
         # uniformly from torch's global generator (export/augment.py), so the poses are kept in metres
         self.yaw_augment = bool(yaw_augment)
-        self.norms = norms
-        self.metres = [torch.from_numpy(r.motion.reshape(-1, 66).astype(np.float32)) for r in recordings] if yaw_augment else None
+        if yaw_augment:
+            self.metres = [torch.from_numpy(r.motion.reshape(-1, 66).astype(np.float32)) for r in recordings]
+            self.pose_lo = torch.as_tensor(norms.pose_min, dtype=torch.float32)
+            self.pose_span = torch.as_tensor(np.maximum(norms.pose_max - norms.pose_min, normalise.MIN_SPAN_M),
+                                             dtype=torch.float32)
         self.ids = [r.id for r in recordings]
         self.index: list[tuple[int, int]] = []
         for i, frames in enumerate(self.frames):
@@ -265,9 +268,7 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
             from export.augment import rotate_yaw
             theta = float(torch.rand(()) * 2 * math.pi - math.pi)
             poses = rotate_yaw(self.metres[rec][start:start + self.seq_len + 1], theta)
-            lo = torch.as_tensor(self.norms.pose_min, dtype=torch.float32)
-            span = torch.as_tensor(np.maximum(self.norms.pose_max - self.norms.pose_min, normalise.MIN_SPAN_M), dtype=torch.float32)
-            units = (poses - lo) / span
+            units = (poses - self.pose_lo) / self.pose_span
             x = torch.cat([units[:-1], frames[start:start + self.seq_len, 66:]], dim=1)
             return x, units[1:]
         return frames[start:start + self.seq_len], frames[start + 1:start + self.seq_len + 1, :66]

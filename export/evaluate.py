@@ -230,7 +230,8 @@ def rollout(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prim
         if t + 1 >= P:
             g = draw[n_follow_samples:]
             if guard and ng:
-                good, body_ok = good_output(model, g, margin, sampler.last_bad[n_follow_samples:])
+                good, body_ok = good_output(g, model.decode(g), model.body_bounds, margin,
+                                            sampler.last_bad[n_follow_samples:])
                 bad = ~good
                 if snapshot is None:
                     g[bad] = gen[bad, t]  # the first free pose: the prime's last where it failed

@@ -248,10 +248,9 @@ def drift_noise(shape, step_scale: torch.Tensor, tau_frames: float = WALK_TAU_FR
     a = math.exp(-1.0 / tau_frames)
     steps = torch.randn(b, t, step_scale.shape[0], device=device) * step_scale
     out = torch.empty_like(steps)
-    d = steps[:, 0] / math.sqrt(1.0 - a * a)  # stationary start
-    for i in range(t):
-        d = a * d + steps[:, i] if i else d
-        out[:, i] = d
+    out[:, 0] = steps[:, 0] / math.sqrt(1.0 - a * a)  # stationary start
+    for i in range(1, t):
+        out[:, i] = a * out[:, i - 1] + steps[:, i]
     return out
 
 
@@ -334,6 +333,12 @@ def _hand_flux_lag_s(manifest: dict) -> float:
     return HAND_FLUX_LAG_S
 
 
+def free_run_start(recording, span: int) -> int:
+    """First frame of a free run's span-frame segment of `recording` (prime included): at
+    measures.VALID_FROM_FRAME where it fits (features before it cover silence), else at the end."""
+    return min(measures.VALID_FROM_FRAME, recording.n_frames - span)
+
+
 @torch.no_grad()
 def free_run(model: MDRNN, recordings, norms, device: torch.device, prime_frames: int = GEN_CHECK_PRIME_FRAMES,
              gen_frames: int = GEN_CHECK_FRAMES, seed: int = GEN_CHECK_SEED):
@@ -347,7 +352,7 @@ def free_run(model: MDRNN, recordings, norms, device: torch.device, prime_frames
     was_training = model.training
     model.eval()
     span = prime_frames + gen_frames
-    starts = [min(measures.VALID_FROM_FRAME, r.n_frames - span) for r in recordings]
+    starts = [free_run_start(r, span) for r in recordings]
     frames = torch.stack([torch.from_numpy(norms.frames(r.motion[s:s + span], r.features[s:s + span]))
                           for r, s in zip(recordings, starts)]).to(device)
     gen = torch.Generator(device=device).manual_seed(seed)
@@ -397,7 +402,7 @@ def closed_loop_check(model: MDRNN, recordings, norms, device: torch.device,
     and the median over runs of (mean joint speed of the generated frames up to the first one out
     of range) / (the recording's own mean joint speed over the same span). (None, None) when no
     recording is long enough."""
-    from engine.loop import margin_units
+    from engine.loop import good_rows, margin_units
 
     long_enough = [r for r in recordings if r.n_frames >= GEN_CHECK_PRIME_FRAMES + gen_frames]
     recs = long_enough[:n_recordings]
@@ -405,16 +410,16 @@ def closed_loop_check(model: MDRNN, recordings, norms, device: torch.device,
         return None, None
     runs = [r for r in recs for _ in range(samples)]
     motion, _, _ = free_run(model, runs, norms, device, GEN_CHECK_PRIME_FRAMES, gen_frames)
-    units = normalise.pose_to_unit(motion.reshape(len(runs), gen_frames, 66), norms.pose_min, norms.pose_max)
+    units = normalise.pose_to_unit(motion.reshape(-1, 66), norms.pose_min, norms.pose_max)
     margin = margin_units(norms.pose_min, norms.pose_max)
-    inside = ((units >= -margin) & (units <= 1.0 + margin)).all(axis=-1)  # (N, gen_frames)
+    inside = good_rows(units, margin, np.zeros(len(units), bool)).reshape(len(runs), gen_frames)
     ratios = []
     for m, r, ok in zip(motion, runs, inside):
         n = int(np.argmin(ok)) if not ok.all() else len(ok)
         if n < 2:
             ratios.append(0.0)
             continue
-        start = min(measures.VALID_FROM_FRAME, r.n_frames - GEN_CHECK_PRIME_FRAMES - gen_frames) + GEN_CHECK_PRIME_FRAMES
+        start = free_run_start(r, GEN_CHECK_PRIME_FRAMES + gen_frames) + GEN_CHECK_PRIME_FRAMES
         true = r.motion[start:start + n]
         speed = lambda x: float(np.linalg.norm(np.diff(x, axis=0), axis=-1).mean())  # noqa: E731
         ratios.append(speed(m[:n]) / max(speed(true), 1e-9))
@@ -697,9 +702,11 @@ def _train(args: argparse.Namespace) -> int:
               # the body shapes training holds: the engine's plausibility rule (engine.plausibility)
               "body_range": fit_body_range(np.concatenate([r.motion.reshape(-1, 66) for r in train]))}
     budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
-    # the drift noise's step: --pose-noise-walk x each coordinate's per-frame change (normalised units)
-    step_std = np.concatenate([np.diff(norms.frames(r.motion, r.features)[:, :66], axis=0) for r in train]).std(0)
-    walk_scale = torch.as_tensor(args.pose_noise_walk * np.maximum(step_std, 1e-4), dtype=torch.float32, device=device)
+    walk_scale = None
+    if args.pose_noise_walk > 0:  # the drift noise's step: S x each coordinate's per-frame change (units)
+        step_std = np.concatenate([np.diff(norms.frames(r.motion, r.features)[:, :66], axis=0) for r in train]).std(0)
+        walk_scale = torch.as_tensor(args.pose_noise_walk * np.maximum(step_std, 1e-4), dtype=torch.float32,
+                                     device=device)
     gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
     warmup_steps = args.auto_condition_warmup * len(loader)
     hand_flux_lag_s = _hand_flux_lag_s(dataset.manifest)
