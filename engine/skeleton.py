@@ -19,30 +19,18 @@ import math
 import numpy as np
 from numba import njit
 
-JOINTS: tuple[str, ...] = (
-    "head", "neck", "l_shoulder", "l_elbow", "l_wrist", "l_hand",
-    "r_shoulder", "r_elbow", "r_wrist", "r_hand", "t10", "root",
-    "l_hip", "l_knee", "l_ankle", "l_foot", "l_toe",
-    "r_hip", "r_knee", "r_ankle", "r_foot", "r_toe",
-)
+from engine.contract import JOINTS, N_JOINTS, PARENT_NAMES  # noqa: F401  (re-exported: the skeleton's names)
+
 QUALISYS_NAMES: tuple[str, ...] = (
     "Head", "neck", "lsho", "lelb", "lwri", "lhan",
     "rsho", "relb", "rwri", "rhan", "t10", "root",
     "lhip", "lknee", "lank", "lfoot", "ltoe",
     "rhip", "rknee", "rank", "rfoot", "rtoe",
 )
-N_JOINTS = len(JOINTS)
 INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINTS)}
 ROOT = INDEX["root"]
 
-_PARENT_NAMES = {
-    "head": "neck", "neck": "t10", "t10": "root", "root": None,
-    "l_shoulder": "neck", "l_elbow": "l_shoulder", "l_wrist": "l_elbow", "l_hand": "l_wrist",
-    "r_shoulder": "neck", "r_elbow": "r_shoulder", "r_wrist": "r_elbow", "r_hand": "r_wrist",
-    "l_hip": "root", "l_knee": "l_hip", "l_ankle": "l_knee", "l_foot": "l_ankle", "l_toe": "l_foot",
-    "r_hip": "root", "r_knee": "r_hip", "r_ankle": "r_knee", "r_foot": "r_ankle", "r_toe": "r_foot",
-}
-PARENTS: tuple[int, ...] = tuple(-1 if _PARENT_NAMES[n] is None else INDEX[_PARENT_NAMES[n]] for n in JOINTS)
+PARENTS: tuple[int, ...] = tuple(-1 if PARENT_NAMES[n] is None else INDEX[PARENT_NAMES[n]] for n in JOINTS)
 BONES: tuple[tuple[int, int], ...] = tuple((p, j) for j, p in enumerate(PARENTS) if p >= 0)
 
 
