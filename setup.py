@@ -3,7 +3,7 @@
 Everything else is in pyproject.toml. The shipped model lives at models/default.onnx (the contract:
 models/ holds the shipped models), outside the Python packages, so package data cannot name it.
 This copies the file that is at models/default.onnx *when the wheel is built* to
-engine/shipped/default.onnx inside the wheel, where engine.run.default_model_path finds it in an
+engine/shipped/default.onnx inside the wheel, where engine.model_files.default_model_path finds it in an
 installed (non-editable) copy. A checkout or an editable install reads models/default.onnx itself.
 """
 

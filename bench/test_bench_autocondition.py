@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from export.model import MDRNN, PRESETS, mdn_nll
-from export.train import rollout
+from export.autocondition import autoconditioned_rollout
 
 BATCH, SEQ_LEN = 32, 300  # the default batch: per-step overhead is fixed, so a smaller batch costs relatively more
 ROUNDS = 3
@@ -23,7 +23,7 @@ MAX_RATIO = 3.0  # the task's ceiling for an auto-conditioned epoch against a pl
 
 
 def _update(model, opt, x, y, gt, gen):
-    loss = mdn_nll(*rollout(model, x, gt, gen), y)
+    loss = mdn_nll(*autoconditioned_rollout(model, x, gt, gen), y)
     opt.zero_grad()
     loss.backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

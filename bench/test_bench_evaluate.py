@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("torch")
 
 from engine.model import DancerModel  # noqa: E402
-from export.evaluate import rollout  # noqa: E402
+from export.eval_rollout import rollout_conditions  # noqa: E402
 from export.onnx import export_checkpoint, random_checkpoint  # noqa: E402
 
 FRAMES = 120
@@ -41,15 +41,15 @@ def inputs(model, rows):
 def run_batched(model, frames):
     gen_feats = np.repeat(frames[..., 66:], SEEDS, axis=0)
     prime = np.repeat(frames[:, :PRIME, :66], SEEDS, axis=0)
-    return rollout(model, frames, gen_feats, prime, SEEDS, frames[..., :66], 0, 1.0, 1.0, progress=False)
+    return rollout_conditions(model, frames, gen_feats, prime, SEEDS, frames[..., :66], 0, 1.0, 1.0, progress=False)
 
 
 def run_one_by_one(model, frames):
     for f in range(len(frames)):  # each follow row alone, then each of its seeds' generate rows alone
         one = frames[f:f + 1]
-        rollout(model, one, one[..., 66:][:0], one[:, :PRIME, :66][:0], 1, one[..., :66], 0, 1.0, 1.0, progress=False)
+        rollout_conditions(model, one, one[..., 66:][:0], one[:, :PRIME, :66][:0], 1, one[..., :66], 0, 1.0, 1.0, progress=False)
         for s in range(SEEDS):
-            rollout(model, one[:0], one[..., 66:], one[:, :PRIME, :66], 1, None, s, 1.0, 1.0, progress=False)
+            rollout_conditions(model, one[:0], one[..., 66:], one[:, :PRIME, :66], 1, None, s, 1.0, 1.0, progress=False)
 
 
 def test_bench_batched_rollout_vs_batch_1(benchmark, small_model):

@@ -1,5 +1,5 @@
 """The whole frame of the paper-size model at the real 30 Hz cadence, against PyTorch eager
-`nn.LSTM` stepping the same weights in the same loop, same run (engine.bench.run_passes).
+`nn.LSTM` stepping the same weights in the same loop, same run (engine.bench.run_passes, export.bench_torch.TorchStep).
 
 Targets (issue 8, one core): paper fp32 per-frame p99 <= 3 ms and >= 2x faster than torch at the
 cadence; int8 p99 <= 1.5 ms and >= 4x. The ratios are asserted (same run, same load); the
@@ -16,7 +16,8 @@ import os
 
 import pytest
 
-from engine.bench import TorchStep, run_passes, torch_net
+from engine.bench import run_passes
+from export.bench_torch import TorchStep, torch_net
 from engine.model import DancerModel
 
 SECONDS = float(os.environ.get("DANCER_BENCH_SECONDS", "3"))  # per pass; 4 passes per test

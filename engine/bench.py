@@ -7,7 +7,9 @@ Passes, all in one run on the same model, song and dancers (each `--seconds` lon
     noprewarm the paced loop without the pre-deadline warm-up step (only with `--prewarm-ms`)
     torch     the same paced loop with the step done by PyTorch eager `nn.LSTM`s (export.model.MDRNN)
               of the same shape, when torch is installed (with `--preset`: the same weights; with
-              `--model`: random weights of the model's sizes, which costs the same)
+              `--model`: random weights of the model's sizes, which costs the same). That pass and
+              `--preset` models come from export/bench_torch.py, which `dancer bench` runs: it
+              hands them to `main` here as the `baseline` and `presets` hooks.
 
 Per pass: per-frame compute p50/p99/max/mean (ms) split into features (audio hop), step (encode +
 ONNX step), sample (mixture draw + checks + decode) and osc (bundles built and sent); emission
@@ -18,7 +20,7 @@ loopback socket the bench binds and never reads (sends cost what they cost; the 
 in `_ms` (`frame_p99_ms`, `torch_frame_p99_ms`, `b2b_frame_p99_ms`, ...), ratios without (e.g.
 `torch_over_onnx_frame_p99`), and the load average before and after (the machine is shared).
 
-Never imports torch unless it is there: without it there is no baseline.
+Never imports torch (engine/ runs without it): without the hooks there is no baseline.
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ import tempfile
 
 import numpy as np
 
+from engine.contract import FPS, OSC_PREFIX, SAMPLE_RATE
 from engine.errors import UsageError
 
 DEFAULT_SECONDS = 10.0
 SONG = "house_120"  # engine.music stimulus played (looped) by every pass
-PARITY_STEPS = 20  # export check steps for --preset models (the export's own check, kept short)
+MS_PER_S = 1000.0
 PERCENTILES = (("p50", 50.0), ("p99", 99.0))
 SINK_RCVBUF_BYTES = 1 << 22
 
@@ -71,14 +74,14 @@ def summarise(values_ms: np.ndarray, name: str) -> dict:
 
 def pass_figures(engine, n: int, paced: bool) -> dict:
     """Figures of the first n frames an engine emitted (n <= TIMING_FRAMES)."""
-    from engine.loop import FPS, PARTS
+    from engine.loop import PARTS
     out = summarise(engine.step_ms[:n], "frame")
     for row, part in enumerate(PARTS):
         out.update(summarise(engine.part_ms[row, :n], part))
     if paced:
         period_s = 1.0 / FPS
         emit = engine.emit_times[:n] - engine.clock.t0
-        start = emit - engine.step_ms[:n] / 1e3
+        start = emit - engine.step_ms[:n] / MS_PER_S
         # lateness after the latest grid point t0 + k / 30 (frames after an overrun sit on a later k)
         out.update(summarise(np.mod(start, period_s) * 1e3, "wake_dev"))
         out.update(summarise(np.mod(emit, period_s) * 1e3, "emit_dev"))
@@ -86,79 +89,17 @@ def pass_figures(engine, n: int, paced: bool) -> dict:
     return out
 
 
-class TorchStep:
-    """The DancerModel interface (encode/decode/step/state/reset) with the step done by torch.
-
-    onnx_model: the DancerModel whose normalisation, prime and sizes it borrows.
-    net: export.model.MDRNN of the same hidden sizes and mixtures.
-    """
-
-    def __init__(self, onnx_model, net, threads: int = 1):
-        import torch
-        torch.set_num_threads(int(threads))
-        self.torch, self.net, self.inner = torch, net.float().eval(), onnx_model
-        self.hidden, self.mixtures, self.n_features = onnx_model.hidden, onnx_model.mixtures, onnx_model.n_features
-        self.features = onnx_model.features
-        self.prime_poses, self.prime_features = onnx_model.prime_poses, onnx_model.prime_features
-        self.pose_min, self.pose_max = onnx_model.pose_min, onnx_model.pose_max
-        self.bone_lengths = onnx_model.bone_lengths
-        self.body_bounds = onnx_model.body_bounds
-        self.batch = 0
-        self.reset(batch=onnx_model.batch)
-
-    def encode(self, poses_m, features_raw):
-        return self.inner.encode(poses_m, features_raw)
-
-    def decode(self, units):
-        return self.inner.decode(units)
-
-    def project(self, units):
-        return self.inner.project(units)
-
-    def reset(self, batch: int | None = None) -> None:
-        if batch is not None:
-            self.batch = int(batch)
-        self._state = self.net.zero_state(self.batch)
-
-    @property
-    def state(self) -> list[np.ndarray]:
-        return [t.numpy().copy() for pair in self._state for t in pair]
-
-    @state.setter
-    def state(self, arrays) -> None:
-        t = [self.torch.from_numpy(np.array(a, np.float32)) for a in arrays]
-        self.batch = t[0].shape[0]
-        self._state = [(t[i], t[i + 1]) for i in range(0, len(t), 2)]
-
-    def step(self, frame: np.ndarray):
-        with self.torch.no_grad():
-            pi, mu, sigma, self._state = self.net.step(self.torch.from_numpy(np.ascontiguousarray(frame)), self._state)
-        return pi.numpy(), mu.numpy(), sigma.numpy()
-
-
-def torch_net(checkpoint: dict | None, model):
-    """An MDRNN for the baseline: the checkpoint's, else random weights of the model's shape."""
-    from export.onnx import build_model, random_checkpoint
-    if checkpoint is None:
-        checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures,
-                                       beat=list(model.features[3:]) == ["beat_sin", "beat_cos"])
-    return build_model(checkpoint)
-
-
 def make_engine(model, song: np.ndarray, sink_address, dancers: int, prewarm_ms: float, seed: int = 0):
-    from engine.loop import Engine
-    from engine.osc_out import FrameEncoder, OscSender
-    from engine.sampler import MixtureSampler
+    """One pass's engine (engine.build.build_engine): the song looped, OSC to the sink."""
+    from engine.build import build_engine
     from engine.sources import ArraySource
-    prefixes = ["/dancer"] if dancers == 1 else [f"/dancer/{i}" for i in range(dancers)]
-    return Engine(model, MixtureSampler(seed=seed, batch=dancers), source=ArraySource(song, 44_100, loop=True),
-                  sender=OscSender([sink_address]), encoder=[FrameEncoder(prefix=p) for p in prefixes],
-                  dancers=dancers, prewarm_ms=prewarm_ms)
+    return build_engine(model, source=ArraySource(song, SAMPLE_RATE, loop=True), seed=seed, dancers=dancers,
+                        osc_out=[sink_address], prefix=OSC_PREFIX, prewarm_ms=prewarm_ms, warm_up=False)
 
 
 def run_passes(model, song, dancers: int, seconds: float, prewarm_ms: float, torch_model=None, log=None) -> dict:
     """All passes on one model; -> the flat dict of figures (see the module docstring)."""
-    from engine.loop import FPS, TIMING_FRAMES
+    from engine.loop import TIMING_FRAMES
     n = max(2, min(int(round(seconds * FPS)), TIMING_FRAMES))
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SINK_RCVBUF_BYTES)
@@ -201,16 +142,9 @@ def run_passes(model, song, dancers: int, seconds: float, prewarm_ms: float, tor
 # ----- command ----------------------------------------------------------------------------------
 
 
-def _have_torch() -> bool:
-    try:
-        import torch  # noqa: F401  (only when a baseline or a --preset model is wanted)
-    except ImportError:
-        return False
-    return True
-
-
-def resolve_model(args, workdir: str):
-    """-> (path, checkpoint dict or None, description)."""
+def resolve_model(args, workdir: str, presets=None):
+    """-> (path, checkpoint dict or None, description). presets(preset, int8, workdir) -> the same
+    triple for a random --preset model (export/bench_torch.py); None: --preset is a usage error."""
     if args.int8 and not args.preset:
         raise UsageError("--int8 goes with --preset (export a model with `dancer export --int8` for --model)")
     if args.model:
@@ -219,30 +153,27 @@ def resolve_model(args, workdir: str):
         return args.model, None, args.model
     preset = args.preset
     if preset is None:
-        from engine.run import default_model_path
+        from engine.model_files import default_model_path
         try:
             path = default_model_path()
             return path, None, path
         except UsageError:
             preset = "small"
-    if not _have_torch():
+    if presets is None:
         raise UsageError(f"--preset {preset} builds a random model and needs torch (pip install 'dancer[train]'); "
                          "or give --model")
-    from export.onnx import export_checkpoint, random_checkpoint
-    checkpoint = random_checkpoint(preset, seed=0)
-    path = os.path.join(workdir, f"{preset}{'_int8' if args.int8 else ''}.onnx")
-    export_checkpoint(checkpoint, path, int8=args.int8, parity_steps=PARITY_STEPS)
-    return path, checkpoint, f"random {preset}{' int8' if args.int8 else ''}"
+    return presets(preset, args.int8, workdir)
 
 
-def _check(args) -> None:
+def check_args(args) -> None:
+    """UsageError for an option out of range."""
     if not (args.seconds > 0 and math.isfinite(args.seconds)):
         raise UsageError(f"--seconds {args.seconds}: must be > 0")
     if args.dancers < 1:
         raise UsageError(f"--dancers {args.dancers}: must be >= 1")
     if args.threads < 1:
         raise UsageError(f"--threads {args.threads}: must be >= 1")
-    if not 0 <= args.prewarm_ms < 1000 / 30:
+    if not 0 <= args.prewarm_ms < MS_PER_S / FPS:
         raise UsageError(f"--prewarm-ms {args.prewarm_ms}: must be in [0, 33.3)")
     if args.pin_cpu is not None and args.pin_cpu not in os.sched_getaffinity(0):
         raise UsageError(f"--pin-cpu {args.pin_cpu}: not one of this process's CPUs {sorted(os.sched_getaffinity(0))}")
@@ -264,13 +195,15 @@ def report_lines(fig: dict) -> list[str]:
     lines.append(f"paced / back-to-back: frame p50 {fig['paced_over_b2b_frame_p50']:.2f}x, "
                  f"step p99 {fig['paced_over_b2b_step_p99']:.2f}x")
     if "torch_over_onnx_frame_p99" in fig:
-        lines.append(f"torch eager / onnxruntime at 30 Hz: frame p99 {fig['torch_over_onnx_frame_p99']:.2f}x, "
+        lines.append(f"torch eager / onnxruntime at {FPS} Hz: frame p99 {fig['torch_over_onnx_frame_p99']:.2f}x, "
                      f"step p99 {fig['torch_over_onnx_step_p99']:.2f}x")
     return lines
 
 
-def main(args: argparse.Namespace) -> int:
-    _check(args)
+def main(args: argparse.Namespace, presets=None, baseline=None) -> int:
+    """The bench. presets: see resolve_model. baseline(model, checkpoint, threads) -> a model
+    stand-in stepped by PyTorch for the `torch` pass (export/bench_torch.py), or None: no such pass."""
+    check_args(args)
     from engine import features, sampler
     from engine.model import DancerModel
     from engine.music import make_stimulus
@@ -287,13 +220,13 @@ def main(args: argparse.Namespace) -> int:
     log = (lambda text: print(f"bench: {text}", file=sys.stderr, flush=True))
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="dancer-bench-") as workdir:
-        path, checkpoint, description = resolve_model(args, workdir)
+        path, checkpoint, description = resolve_model(args, workdir, presets)
         model = DancerModel(path, threads=args.threads)
     features.warm_up()
     sampler.warm_up()
     torch_model = None
-    if not args.no_torch and _have_torch():
-        torch_model = TorchStep(model, torch_net(checkpoint, model), threads=args.threads)
+    if not args.no_torch and baseline is not None:
+        torch_model = baseline(model, checkpoint, args.threads)
     song = make_stimulus(SONG, seconds=max(10.0, min(args.seconds, 60.0)), seed=0)
     fig = {"model": description, "hidden": list(model.hidden), "dancers": args.dancers, "threads": args.threads,
            "prewarm_ms": float(args.prewarm_ms), "pin_cpu": args.pin_cpu, "scheduler": realtime or "normal", "seconds": float(args.seconds),

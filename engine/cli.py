@@ -20,7 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("engine.generate", "render a dance to an audio file offline, as fast as possible"),
     "features": ("engine.features_cli", "compute the (J, 3) audio features of a file, (J, 5) with --beat"),
     "render": ("engine.render", "draw a motion file as keyframes (PNG) or an animation (GIF)"),
-    "bench": ("engine.bench", "measure the engine's real loop at the 30 Hz cadence"),
+    # export.bench_torch runs engine.bench and adds the PyTorch baseline when torch is installed
+    "bench": ("export.bench_torch", "measure the engine's real loop at the 30 Hz cadence"),
     "dataset": ("export.dataset_cli", "import your own recordings (mocap + music) into a dataset folder, and check one"),
     "synth-data": ("export.synth", "write the synthetic dance dataset (54 recordings + music)"),
     "train": ("export.train", "train the LSTM-MDN on a dataset folder"),

@@ -1,4 +1,4 @@
-"""The 30 Hz frame clock on absolute deadlines: frame k is due at t0 + k / fps.
+"""The frame clock (30 Hz, engine.contract.FPS) on absolute deadlines: frame k is due at t0 + k / fps.
 
 Deadlines are computed from t0, never by adding periods, so there is no drift. The clock sleeps
 until `SPIN_S` before the deadline and spins the rest (time.sleep overshoots by ~0.1 ms on Linux;
@@ -12,11 +12,13 @@ from __future__ import annotations
 import math
 import time
 
+from engine.contract import FPS
+
 SPIN_S = 0.0005  # seconds of busy wait before each deadline
 
 
 class FrameClock:
-    def __init__(self, fps: float = 30.0, clock=time.perf_counter):
+    def __init__(self, fps: float = FPS, clock=time.perf_counter):
         self.period_s = 1.0 / fps
         self.clock = clock
         self.t0 = clock()
@@ -26,10 +28,6 @@ class FrameClock:
     def restart(self) -> None:
         self.t0 = self.clock()
         self.k = 0
-
-    def now_s(self) -> float:
-        """Seconds since t0."""
-        return self.clock() - self.t0
 
     def deadline(self, k: int) -> float:
         return self.t0 + k * self.period_s

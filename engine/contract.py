@@ -3,7 +3,7 @@
 Frame rate, audio rate, skeleton, pose size, feature names, the model file's metadata and graph
 names, the OSC addresses and default ports, the dataset folder's names. Every module imports these;
 nothing else in engine/ or export/ writes 30, 66, 22 or 44 100 for these meanings
-(tests/test_repository.py checks it). This module imports nothing, so anything may import it.
+(tests/repository/test_repository.py checks it). This module imports nothing, so anything may import it.
 
 Where a pose changes units: engine/normalise.py (metres <-> the model's 0..1 units); where the OSC
 frame changes axes and units: engine/osc_out.py. Both read the sizes from here.

@@ -32,14 +32,14 @@ import struct
 import time
 from typing import Callable
 
+from engine.contract import DEFAULT_OSC_IN, MODES, OSC_PREFIX
 from engine.errors import UsageError
 from engine.osc_out import encode_message, parse_hostport
 
-DEFAULT_IN = "127.0.0.1:9001"
 MAX_PACKETS_PER_TICK = 64
 ERROR_REPLIES_PER_S = 20.0
 MAX_PACKET_BYTES = 65_536
-MODES = ("follow", "generate")
+ERROR_SUFFIX, STATUS_SUFFIX = "/error", "/status"  # reply addresses after the prefix (ADDR_ERROR, ADDR_STATUS)
 
 
 class OscParseError(ValueError):
@@ -187,57 +187,22 @@ def _check_index(args: list) -> tuple:
     return (int(value),)
 
 
-def _set_temperature(engine, value):
-    engine.temperature = value
-
-
-def _set_sigma_temperature(engine, value):
-    engine.sigma_temperature = value
-
-
-def _pause(engine):
-    engine.paused = True
-
-
-def _resume(engine):
-    engine.paused = False
-
-
-def _reset(engine):
-    engine.reset_to_prime()
-
-
-def _mode(engine, mode):
-    engine.set_mode(mode)
-
-
-def _features(engine, *values):
-    engine.set_osc_features(values)
-
-
-def _prime(engine, index):
-    bank = getattr(engine, "primes", None)
-    if bank is None:
-        raise ValueError("no primes: start the engine with --primes DIR")
-    bank.select(engine, index)
-
-
-# address suffix -> (argument check, handler(engine, *checked_args)). /status is handled by the
-# port because it needs the sender's address.
+# address suffix -> (argument check, handler(engine, *checked_args)): each handler is one public
+# Engine method. /status is answered by handle_message (the reply goes to the sender).
 CONTROL_TABLE: dict[str, tuple[Callable[[list], tuple], Callable | None]] = {
-    "/temperature": (_check_positive, _set_temperature),
-    "/sigma_temperature": (_check_non_negative, _set_sigma_temperature),
-    "/pause": (_check_none, _pause),
-    "/resume": (_check_none, _resume),
-    "/reset": (_check_none, _reset),
-    "/mode": (_check_mode, _mode),
-    "/features": (_check_features, _features),
-    "/prime": (_check_index, _prime),
-    "/status": (_check_none, None),
+    "/temperature": (_check_positive, lambda engine, value: engine.set_temperature(value)),
+    "/sigma_temperature": (_check_non_negative, lambda engine, value: engine.set_sigma_temperature(value)),
+    "/pause": (_check_none, lambda engine: engine.pause()),
+    "/resume": (_check_none, lambda engine: engine.resume()),
+    "/reset": (_check_none, lambda engine: engine.reset_to_prime()),
+    "/mode": (_check_mode, lambda engine, mode: engine.set_mode(mode)),
+    "/features": (_check_features, lambda engine, *values: engine.set_osc_features(values)),
+    "/prime": (_check_index, lambda engine, index: engine.select_prime(index)),
+    STATUS_SUFFIX: (_check_none, None),
 }
 
 
-def dispatch(engine, address: str, args: list, prefix: str = "/dancer", tags: str | None = None):
+def handle_message(engine, address: str, args: list, prefix: str = OSC_PREFIX, tags: str | None = None):
     """One control message through CONTROL_TABLE: check, then apply. Shared by the OSC port and the viewer.
 
     -> None when the message was applied, else the reply (address, args): `/status` values, or
@@ -246,15 +211,15 @@ def dispatch(engine, address: str, args: list, prefix: str = "/dancer", tags: st
     where = address if tags is None else f"{address} ,{tags}"
     entry = CONTROL_TABLE.get(address[len(prefix):]) if address.startswith(prefix + "/") else None
     if entry is None:
-        return prefix + "/error", [f"unknown address {address}"]
+        return prefix + ERROR_SUFFIX, [f"unknown address {address}"]
     check, handler = entry
     try:
         checked = check(list(args))
         if handler is None:
-            return prefix + "/status", list(engine.status())
+            return prefix + STATUS_SUFFIX, list(engine.status())
         handler(engine, *checked)  # may still refuse a well-formed value (e.g. no such prime)
     except ValueError as exc:
-        return prefix + "/error", [f"{where}: {exc}"]
+        return prefix + ERROR_SUFFIX, [f"{where}: {exc}"]
     return None
 
 
@@ -272,13 +237,13 @@ def parse_allow(text: str | None) -> list:
 
 
 class ControlPort:
-    """The non-blocking control socket and its dispatch.
+    """The non-blocking control socket; each message goes through handle_message.
 
     listen: 'HOST:PORT'. A non-loopback address needs `allow` (list of networks); packets from
     senders outside it are dropped and counted. On loopback, only loopback senders are accepted.
     """
 
-    def __init__(self, listen: str = DEFAULT_IN, allow: list | None = None, prefix: str = "/dancer"):
+    def __init__(self, listen: str = DEFAULT_OSC_IN, allow: list | None = None, prefix: str = OSC_PREFIX):
         host, port = parse_hostport(listen, "--osc-in", allow_zero=True)
         ip = ipaddress.ip_address(socket.gethostbyname(host))
         self.allow = list(allow or [])
@@ -318,7 +283,7 @@ class ControlPort:
             self.stats["error_replies_dropped"] += 1
             return
         self._tokens -= 1.0
-        self.reply(sender, self.prefix + "/error", [text[:200]])
+        self.reply(sender, self.prefix + ERROR_SUFFIX, [text[:200]])
 
     def poll(self, engine, max_packets: int = MAX_PACKETS_PER_TICK) -> int:
         """Read and handle at most `max_packets` waiting datagrams; returns how many were read."""
@@ -346,10 +311,10 @@ class ControlPort:
             return
         for address, tags, args in messages:
             self.stats["messages"] += 1
-            reply = dispatch(engine, address, args, self.prefix, tags)
+            reply = handle_message(engine, address, args, self.prefix, tags)
             if reply is None:
                 continue
-            if reply[0] == self.prefix + "/error":
+            if reply[0] == self.prefix + ERROR_SUFFIX:
                 self._error(sender, reply[1][0])
             else:
                 self.reply(sender, *reply)

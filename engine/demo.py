@@ -16,23 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import DEFAULT_OSC_IN, DEFAULT_OSC_OUT, DEFAULT_VIEW, FPS, JOINT_SHAPE, SAMPLE_RATE
 from engine.errors import UsageError
 
-DEMO_OUT = "127.0.0.1:9000"
-DEMO_IN = "127.0.0.1:9001"
-DEMO_VIEW = "127.0.0.1:8030"
+DEMO_OUT = DEFAULT_OSC_OUT
+DEMO_IN = DEFAULT_OSC_IN
+DEMO_VIEW = DEFAULT_VIEW
 MUSIC = ("slow_75", "house_120")  # first half, second half
 JOIN_FADE_S = 0.05  # seconds of fade either side of the change, so it is a beat change, not a click
 GIF_FPS = 15  # the animation keeps every other frame: half the file, still smooth
-
-
-class MemoryRecorder:
-    def __init__(self):
-        self.poses, self.features = [], []
-
-    def append(self, pose, feats) -> None:
-        self.poses.append(np.asarray(pose, np.float32).copy())
-        self.features.append(np.asarray(feats, np.float32).copy())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,8 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def make_music(seconds: float, seed: int = 0) -> np.ndarray:
-    """(N,) float64 at 44.1 kHz: MUSIC[0] then MUSIC[1], each half the length."""
-    from engine.music import SAMPLE_RATE, make_stimulus
+    """(N,) float64 at SAMPLE_RATE (44.1 kHz): MUSIC[0] then MUSIC[1], each half the length."""
+    from engine.music import make_stimulus
     half = seconds / 2.0
     a = make_stimulus(MUSIC[0], half, seed)
     b = make_stimulus(MUSIC[1], seconds - half, seed)
@@ -59,14 +51,13 @@ def make_music(seconds: float, seed: int = 0) -> np.ndarray:
 
 
 def main(args: argparse.Namespace) -> int:
-    from engine import features, sampler as sampler_mod
     from engine.audio_io import write_wav
+    from engine.build import build_engine
     from engine.control import ControlPort
-    from engine.loop import Engine
-    from engine.model import DancerModel
-    from engine.music import SAMPLE_RATE
-    from engine.osc_out import FrameEncoder, OscSender, parse_hostport
-    from engine.run import Reporter, default_model_path
+    from engine.model_files import load_model
+    from engine.osc_out import parse_hostport
+    from engine.recorder import MemoryRecorder
+    from engine.run import Reporter
     from engine.sources import ArraySource
 
     if not args.seconds > 0:
@@ -77,17 +68,15 @@ def main(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot create ({exc.strerror})") from None
     dest = parse_hostport(args.osc_out)
-    model = DancerModel(args.model or default_model_path())
+    model = load_model(args.model)
     music = make_music(args.seconds, args.seed)
     try:
         control = ControlPort(DEMO_IN)
     except UsageError:
         control = None  # someone else has the control port: the demo still dances
-    features.warm_up()
-    sampler_mod.warm_up()
     recorder = MemoryRecorder()
-    engine = Engine(model, sampler_mod.MixtureSampler(seed=args.seed), source=ArraySource(music, SAMPLE_RATE),
-                    sender=OscSender([dest]), encoder=FrameEncoder(), control=control, recorder=recorder)
+    engine = build_engine(model, source=ArraySource(music, SAMPLE_RATE), seed=args.seed, osc_out=[dest],
+                          control=control, recorder=recorder)
     viewer = None
     if not args.no_view:
         from engine.viewer import Viewer
@@ -112,15 +101,21 @@ def main(args: argparse.Namespace) -> int:
             control.close()
         if viewer is not None:
             viewer.close()
-    motion = np.stack(recorder.poses).reshape(-1, 22, 3)
+    motion = np.stack(recorder.poses).reshape(-1, *JOINT_SHAPE)
     np.save(out / "motion.npy", motion)
     np.save(out / "features.npy", np.stack(recorder.features))
     write_wav(out / "music.wav", music, SAMPLE_RATE)
 
     from engine.render import plot_trajectories, render_animation
     plot_trajectories({f"demo: {MUSIC[0]} then {MUSIC[1]}": motion}, str(out / "trajectories.png"))
-    render_animation(motion[::30 // GIF_FPS], str(out / "dance.gif"), fps=GIF_FPS)
+    render_animation(motion[::FPS // GIF_FPS], str(out / "dance.gif"), fps=GIF_FPS)
     print(f"wrote {out}/trajectories.png, {out}/dance.gif and {out}/motion.npy; "
           f"to watch live, listen on UDP {args.osc_out} (e.g. `oscdump {dest[1]}`, TouchDesigner OSC In CHOP "
-          f"port {dest[1]}, Max [udpreceive {dest[1]}]); see examples/README.md")
+          f"port {dest[1]}, Max [udpreceive {dest[1]}]){_examples_hint()}")
     return 0
+
+
+def _examples_hint() -> str:
+    """'; see <checkout>/examples/README.md' in a checkout; nothing in an install, which has no examples/."""
+    readme = Path(__file__).resolve().parent.parent / "examples" / "README.md"
+    return f"; Pd patches and peers: {readme}" if readme.is_file() else ""

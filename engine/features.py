@@ -29,16 +29,13 @@ import math
 import numpy as np
 from numba import njit
 
+from engine.contract import ALL_FEATURE_NAMES, BEAT_FEATURE_NAMES, FEATURE_NAMES, FPS, HOP_SAMPLES, SAMPLE_RATE  # noqa: F401
 from engine.resample import Resampler
 
 # --- the signal chain's numbers -------------------------------------------------------------------
-SAMPLE_RATE = 44_100  # Hz, the feature core's rate (other rates are resampled first)
-FPS = 30  # outputs per second
-HOP_SAMPLES = SAMPLE_RATE // FPS  # 1470 samples between outputs
+# SAMPLE_RATE (Hz, the core's rate; other rates are resampled first), FPS (outputs per second),
+# HOP_SAMPLES (1470 samples between outputs) and the feature names are the contract's.
 WINDOW_S = 5.0  # s, the trailing analysis window of every feature
-FEATURE_NAMES = ("pulse_clarity", "flux_low", "flux_high")
-BEAT_FEATURE_NAMES = ("beat_sin", "beat_cos")
-ALL_FEATURE_NAMES = FEATURE_NAMES + BEAT_FEATURE_NAMES  # what extract(beat=True) returns, in order
 
 PC_FRAME_S = 0.1  # s, power-envelope frame (MIRtoolbox spectrogram frame)
 PC_HOP_S = 0.01  # s, envelope hop (100 Hz)

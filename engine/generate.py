@@ -12,6 +12,7 @@ import argparse
 
 import numpy as np
 
+from engine.contract import FPS, JOINT_SHAPE, MODES
 from engine.errors import UsageError
 
 
@@ -20,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--model", help="ONNX model (default: the shipped models/default.onnx)")
     a("--audio", required=True, help="audio FILE to dance to")
     a("--out", required=True, metavar="MOTION.npy", help="output motion (T, 22, 3) float32 metres")
-    a("--mode", choices=("generate", "follow"), default="generate")
+    a("--mode", choices=MODES[::-1], default="generate")  # generate first: the default
     a("--prime", metavar="FILE.npy", help="priming motion (T, 22, 3) or (T, 66) metres (default: the model's)")
     a("--seed", type=int, default=0)
     a("--temperature", type=float, default=1.0)
@@ -31,14 +32,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def generate(model, audio: np.ndarray, sample_rate: int, mode: str = "generate", seed: int = 0,
              temperature: float = 1.0, sigma_temperature: float = 1.0, prime=None, progress: bool = False):
     """-> (motion (T, 22, 3) float32 metres, features (T, F) float32 as used per frame, F the model's)."""
-    from engine import features, sampler as sampler_mod
-    from engine.loop import FPS, Engine
+    from engine import features
+    from engine.build import build_engine
 
     feats = features.extract(audio, sample_rate, names=model.features)
     n_frames = int(len(audio) * FPS // sample_rate)
     aligned = features.align_to_frames(feats, n_frames)
-    engine = Engine(model, sampler_mod.MixtureSampler(seed=seed), mode=mode, temperature=temperature,
-                    sigma_temperature=sigma_temperature, prime=prime)
+    engine = build_engine(model, seed=seed, mode=mode, temperature=temperature,
+                          sigma_temperature=sigma_temperature, prime=prime, warm_up=False)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -46,19 +47,19 @@ def generate(model, audio: np.ndarray, sample_rate: int, mode: str = "generate",
     poses = engine.run_offline(aligned, progress=bar)
     if bar is not None:
         bar.close()
-    return poses.reshape(-1, 22, 3), aligned.astype(np.float32)
+    return poses.reshape(-1, *JOINT_SHAPE), aligned.astype(np.float32)
 
 
 def main(args: argparse.Namespace) -> int:
     from engine.audio_io import load_audio
-    from engine.model import DancerModel
-    from engine.run import default_model_path, load_prime
+    from engine.model_files import load_model
+    from engine.primes import load_prime
 
     if not args.temperature > 0 or not args.sigma_temperature >= 0:
         raise UsageError("--temperature must be > 0 and --sigma-temperature >= 0")
     out = args.out if args.out.endswith(".npy") else args.out + ".npy"
     prime = load_prime(args.prime) if args.prime else None
-    model = DancerModel(args.model or default_model_path(), threads=args.threads)
+    model = load_model(args.model, threads=args.threads)
     audio, sr = load_audio(args.audio)
     motion, feats = generate(model, audio, sr, mode=args.mode, seed=args.seed, temperature=args.temperature,
                              sigma_temperature=args.sigma_temperature, prime=prime, progress=True)
@@ -67,5 +68,5 @@ def main(args: argparse.Namespace) -> int:
         np.save(out[:-4] + ".features.npy", feats)
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot write ({exc.strerror})") from None
-    print(f"wrote {out} ({len(motion)} frames, {len(motion) / 30:.1f} s) and {out[:-4]}.features.npy")
+    print(f"wrote {out} ({len(motion)} frames, {len(motion) / FPS:.1f} s) and {out[:-4]}.features.npy")
     return 0

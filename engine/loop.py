@@ -19,12 +19,16 @@ loops) with the live features, and emits the prediction; `generate` feeds back i
 pose. At start-up the model is run through the whole prime quietly (follow), and the state right
 after it is kept as a snapshot: `/dancer/reset` and any bad output restore it.
 
-Bad output (NaN/Inf, a pose beyond `engine.normalise.range_margin_m` outside
+One representation per stage of a frame: the model's sampled pose (units, 0..1 over the
+training range) is decoded to metres once; the bone lock (engine.skeleton.project_to_bones) and
+every bad-output rule apply to those metres; they are encoded to units once, as the next input.
+
+Bad output (NaN/Inf, a coordinate beyond `engine.normalise.range_margin_m` outside
 pose_min/pose_max: half the span, at least 20 cm, or a body shape outside the training set's:
 engine.plausibility, counted in stats["collapses"]) puts that dancer (only) back at the snapshot,
 state and pose together: a restored state fed the pose it had just before diverging is not a
 state the model has seen with that pose, and diverged again on the next frame (measured on the
-default model before this rule: ~1 400 resets a minute, a frozen dancer; with it: 5-6). What goes
+default model before this rule: it reset on most frames, a frozen dancer). What goes
 out repeats the last good pose on the bad frame and cross-fades to the restarted dance over
 RESET_BLEND_FRAMES (on the skeleton with the bone lock), so a reset is a 0.3 s glide, not a jump;
 the model itself is fed its own coherent poses. NaN never goes out. Bad audio (NaN/Inf, huge values, any channel count) is cleaned and mixed
@@ -42,27 +46,35 @@ clock, for `dancer generate`. Per-frame times (ms) of the parts are kept in `par
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from engine.clock import FrameClock
-from engine.normalise import MIN_SPAN_M, range_margin_m
+from engine.contract import FEATURE_NAMES, FPS, INPUT_FRAME, JOINT_SHAPE, MODES, OUTPUTS_HEAD, POSE_DIM, state_names
+from engine.normalise import range_margin_m
 from engine.plausibility import plausible
+from engine.sources import BadAudioBlock
 
-FPS = 30
 REPORT_S = 0.5  # seconds between status callbacks
 TIMING_FRAMES = 4096  # emission / compute times kept for the status and the bench
 PARTS = ("features", "step", "sample", "osc")  # rows of Engine.part_ms
-POSE_DIM = 66
 REALTIME_PRIORITY = 10  # SCHED_FIFO priority for --realtime (1-99; low: above every normal task)
 PREWARM_SPIN_S = 0.0005  # busy wait before the warm-up step (time.sleep overshoots ~0.1 ms)
 RESET_BLEND_FRAMES = 9  # frames over which the emitted pose glides from the last good pose after a reset
 
 
-def silence_features(n_features: int = 3) -> np.ndarray:
+def silence_features(n_features: int = len(FEATURE_NAMES)) -> np.ndarray:
     """The feature vector of silence, (n_features,) float64: what frame 0 uses (align_to_frames)."""
     from engine import features
     return np.asarray(features.align_to_frames(np.zeros((1, n_features)), 1)[0], np.float64)
+
+
+def lock_bones(poses_m: np.ndarray, bone_lengths: np.ndarray) -> np.ndarray:
+    """The bone lock: poses_m (B, 66) metres -> (B, 66) float64 metres with every bone at
+    bone_lengths (21,) metres (engine.skeleton.project_to_bones), directions kept."""
+    from engine.skeleton import project_to_bones
+    return project_to_bones(np.reshape(poses_m, (-1, *JOINT_SHAPE)), bone_lengths).reshape(-1, POSE_DIM)
 
 
 class ResetGlide:
@@ -93,8 +105,7 @@ class ResetGlide:
         w = (self.left[rows] / self.frames)[:, None]
         mixed = w * self.origin[rows] + (1.0 - w) * out[rows]
         if self.bone_lengths is not None:
-            from engine.skeleton import project_to_bones
-            mixed = project_to_bones(mixed.reshape(-1, 22, 3), self.bone_lengths).reshape(-1, POSE_DIM)
+            mixed = lock_bones(mixed, self.bone_lengths)
         first = w[:, 0] == 1.0
         mixed[first] = self.origin[rows][first]  # the bad frame repeats exactly
         out[rows] = mixed
@@ -102,28 +113,31 @@ class ResetGlide:
         return out
 
 
-def margin_units(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
-    """(66,) the divergence margin (engine.normalise.range_margin_m) in normalised units."""
-    return range_margin_m(pose_min, pose_max) / np.maximum(pose_max - pose_min, MIN_SPAN_M)
+# ----- the bad-output rule ---------------------------------------------------------------------
 
 
-def good_rows(units: np.ndarray, margin: np.ndarray, bad_input: np.ndarray) -> np.ndarray:
-    """The coordinate part of the bad-output rule. units (B, 66) sampled, margin (66,) from
-    margin_units, bad_input (B,) the sampler's `last_bad` -> (B,) bool: finite, sampled from good
-    input, within the margin."""
-    return (~bad_input & np.isfinite(units).all(axis=1)
-            & (units >= -margin).all(axis=1) & (units <= 1.0 + margin).all(axis=1))
+def range_bounds_m(pose_min: np.ndarray, pose_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The coordinate-range rule's bounds, (lo (66,), hi (66,)) metres: pose_min - margin and
+    pose_max + margin, margin = engine.normalise.range_margin_m."""
+    margin_m = range_margin_m(pose_min, pose_max)
+    return np.asarray(pose_min, np.float64) - margin_m, np.asarray(pose_max, np.float64) + margin_m
 
 
-def good_output(units: np.ndarray, poses_m: np.ndarray, body_bounds, margin: np.ndarray,
-                bad_input: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The whole bad-output rule, shared by the engine and `dancer evaluate`: units (B, 66)
-    sampled and the same poses decoded, poses_m (B, 66) metres (the caller decodes once and keeps
-    them) -> (good (B,) bool, plausible (B,) bool). good = the coordinate rule (good_rows) and the
-    body-plausibility rule (engine.plausibility, the model's `body_bounds`) both hold; plausible is
-    the body rule alone, so a caller can count collapses apart from range exits."""
+def good_poses(poses_m: np.ndarray, bounds_m: tuple[np.ndarray, np.ndarray], body_bounds,
+               bad_input: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The whole bad-output rule, in metres: poses_m (B, 66) metres (sampled, decoded, bone-locked),
+    bounds_m from range_bounds_m, body_bounds the model's (engine.plausibility), bad_input (B,) the
+    sampler's `last_bad` -> (good (B,) bool, plausible (B,) bool). good = finite, sampled from good
+    input, every coordinate within bounds_m, and the body rule holds; plausible is the body rule
+    alone, so a caller can count collapses apart from range exits."""
+    lo, hi = bounds_m
+    in_range = (~bad_input & np.isfinite(poses_m).all(axis=1)
+                & (poses_m >= lo).all(axis=1) & (poses_m <= hi).all(axis=1))
     body_ok = plausible(poses_m, body_bounds)
-    return good_rows(units, margin, bad_input) & body_ok, body_ok
+    return in_range & body_ok, body_ok
+
+
+# ----- helpers ---------------------------------------------------------------------------------
 
 
 def prime_offsets(n_frames: int, dancers: int) -> np.ndarray:
@@ -161,17 +175,29 @@ class Prewarmer:
             self._buffers.append(array)
             method(name, "cpu", 0, f32, list(shape), array.ctypes.data)
 
-        bind(self.binding.bind_input, "frame", (1, POSE_DIM + model.n_features))
-        for layer, size in enumerate(model.hidden):
-            for kind in ("h", "c"):
-                bind(self.binding.bind_input, f"{kind}{layer}", (1, size))
-                bind(self.binding.bind_output, f"{kind}{layer}_out", (1, size))
-        bind(self.binding.bind_output, "pi_logits", (1, model.mixtures))
-        bind(self.binding.bind_output, "mu", (1, model.mixtures, POSE_DIM))
-        bind(self.binding.bind_output, "sigma", (1, model.mixtures, POSE_DIM))
+        bind(self.binding.bind_input, INPUT_FRAME, (1, POSE_DIM + model.n_features))
+        sizes = [size for size in model.hidden for _ in ("h", "c")]
+        for name, size in zip(state_names(len(model.hidden)), sizes):
+            bind(self.binding.bind_input, name, (1, size))
+            bind(self.binding.bind_output, f"{name}_out", (1, size))
+        pi_name, mu_name, sigma_name = OUTPUTS_HEAD
+        bind(self.binding.bind_output, pi_name, (1, model.mixtures))
+        bind(self.binding.bind_output, mu_name, (1, model.mixtures, POSE_DIM))
+        bind(self.binding.bind_output, sigma_name, (1, model.mixtures, POSE_DIM))
 
     def __call__(self) -> None:
         self.session.run_with_iobinding(self.binding)
+
+
+@dataclass
+class PrimeState:
+    """One prime as the engine holds it: poses (T, 66) metres, features (T, F) raw, offsets (B,)
+    int (each dancer's start in it), snapshot (LSTM state list, poses (B, 66) metres) after it."""
+
+    poses: np.ndarray
+    features: np.ndarray
+    offsets: np.ndarray
+    snapshot: tuple | None = None
 
 
 class Engine:
@@ -182,18 +208,19 @@ class Engine:
     recorder: object with append(pose (66,), features (F,)) or None (dancer 0).
     F = model.n_features: the engine computes the model's own feature list (model.features).
     prewarm_ms: > 0 runs a throwaway step that long before each deadline (Engine.run only).
+    Build one with engine.build.build_engine; change one through its methods (set_temperature,
+    pause, set_mode, reset_to_prime, select_prime, ...), which the control port and the viewer use.
     """
 
     def __init__(self, model, sampler, source=None, sender=None, encoder=None, control=None,
                  mode: str = "generate", temperature: float = 1.0, sigma_temperature: float = 1.0,
                  prime=None, recorder=None, dancers: int = 1, prewarm_ms: float = 0.0,
                  bone_lock: bool = True):
-        from engine import features
-        # every sampled pose goes back onto the model's skeleton (DancerModel.project), or a free
-        # run's limbs drift off the body within a minute
+        # every sampled pose goes back onto the model's skeleton (lock_bones), or a free run's
+        # limbs drift off the body within a minute
         self.bone_lock = bool(bone_lock)
-        self._margin_units = margin_units(model.pose_min, model.pose_max)  # (66,)
-        if mode not in ("follow", "generate"):
+        self._range_m = range_bounds_m(model.pose_min, model.pose_max)  # (66,) lo, (66,) hi metres
+        if mode not in MODES:
             raise ValueError(f"mode {mode!r}")
         if int(dancers) < 1:
             raise ValueError(f"dancers must be >= 1, got {dancers}")
@@ -217,6 +244,7 @@ class Engine:
         self.mode = mode
         self.temperature, self.sigma_temperature = float(temperature), float(sigma_temperature)
         self.paused = False
+        self.primes = None  # engine.primes.PrimeBank of --primes DIR (set_primes), for /dancer/prime
         self.silence = silence_features(model.n_features)
         if prime is None:
             poses, feats = model.prime_poses, model.prime_features
@@ -224,17 +252,11 @@ class Engine:
             poses, feats = prime
         if poses is None:
             from engine.skeleton import REST_POSE_M
-            poses, feats = REST_POSE_M.reshape(1, 66), None
-        self.prime_poses = np.asarray(poses, np.float64).reshape(-1, 66)
-        self.prime_features = (np.tile(self.silence, (len(self.prime_poses), 1)) if feats is None
-                               else np.asarray(feats, np.float64).reshape(len(self.prime_poses), model.n_features))
-        self.offsets = prime_offsets(len(self.prime_poses), self.dancers)  # (B,)
+            poses, feats = REST_POSE_M.reshape(1, POSE_DIM), None
+        self._use_prime_arrays(poses, feats)
         self.features = self.silence.copy()
-        self.feature_stream = None
-        if source is not None and source.kind == "features":
-            source.n_features = model.n_features
-        if source is not None and source.kind == "audio":
-            self.feature_stream = features.FeatureStream(source.sample_rate, names=model.features)
+        if source is not None:
+            source.open_features(model.features)
         self.frame = 0  # frames emitted
         self.follow_index = 0
         self.stats = {"resets": 0, "collapses": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0,
@@ -259,13 +281,25 @@ class Engine:
 
     @last_pose.setter
     def last_pose(self, pose) -> None:
-        self._set_poses(np.array(np.broadcast_to(np.asarray(pose, np.float64), (self.dancers, 66))))
+        self._set_poses(np.array(np.broadcast_to(np.asarray(pose, np.float64), (self.dancers, POSE_DIM))))
+
+    @property
+    def feature_stream(self):
+        """The source's engine.features.FeatureStream (None without an audio source)."""
+        return None if self.source is None else self.source.feature_stream
 
     def _set_poses(self, poses: np.ndarray) -> None:
         """(B, 66) metres: the pose emitted and the pose the model is fed next, with no glide."""
         self.last_poses = poses  # what goes out
         self.model_poses = poses.copy()  # what generate mode feeds back (differs while gliding)
         self.glide = ResetGlide(self.dancers, self.model.bone_lengths if self.bone_lock else None)
+
+    def _use_prime_arrays(self, poses, feats) -> None:
+        """poses (T, 66) metres, feats (T, F) raw or None (silence) become the prime; not run yet."""
+        self.prime_poses = np.asarray(poses, np.float64).reshape(-1, POSE_DIM)
+        self.prime_features = (np.tile(self.silence, (len(self.prime_poses), 1)) if feats is None
+                               else np.asarray(feats, np.float64).reshape(len(self.prime_poses), self.model.n_features))
+        self.offsets = prime_offsets(len(self.prime_poses), self.dancers)  # (B,)
 
     def prime(self) -> None:
         """Run the model through the prime quietly and keep the state after it as the snapshot."""
@@ -276,18 +310,49 @@ class Engine:
             idx = (self.offsets + t) % n
             frame = self.model.encode(self.prime_poses[idx], self.prime_features[idx])
             pi, mu, sigma = self.model.step(frame)
-        units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
-        if self.bone_lock:
-            finite = np.isfinite(units).all(axis=1)
-            units[finite] = self.model.project(units[finite])
-        decoded = self.model.decode(units)
-        good, _ = self._good_rows(units, decoded)
+        decoded = self._draw(pi, mu, sigma)
+        good, _ = self._good(decoded)
         poses[good] = decoded[good]
         self._snapshot = (self.model.state, poses.copy())
         self._set_poses(poses)
         self.follow_index = 0
 
+    def prime_state(self) -> PrimeState:
+        """The current prime and its snapshot (for engine.primes.PrimeBank)."""
+        return PrimeState(self.prime_poses, self.prime_features, self.offsets, self._snapshot)
+
+    def set_prime(self, poses, features=None) -> PrimeState:
+        """Make poses (T, 66) metres with features (T, F) raw (None: silence) the prime, run the
+        model through it (state and pose restart from its snapshot) -> its PrimeState."""
+        self._use_prime_arrays(poses, features)
+        self.prime()
+        return self.prime_state()
+
+    def restore_prime(self, state: PrimeState) -> None:
+        """Go back to a PrimeState from prime_state()/set_prime(): prime, snapshot state and pose."""
+        self.prime_poses, self.prime_features, self.offsets = state.poses, state.features, state.offsets
+        self._snapshot = state.snapshot
+        snapshot_state, poses = state.snapshot
+        self.model.state = snapshot_state
+        self._set_poses(np.array(poses, np.float64))
+        self.follow_index = 0
+
+    def set_recorder(self, recorder) -> None:
+        """recorder: append(pose (66,) metres, features (F,) raw) per emitted frame (dancer 0), or None."""
+        self.recorder = recorder
+
+    def set_primes(self, bank) -> None:
+        """bank: engine.primes.PrimeBank (built on this engine), for /dancer/prime i."""
+        self.primes = bank
+
+    def select_prime(self, index: int) -> None:
+        """/dancer/prime i: switch to prime i of the bank; ValueError without a bank or out of range."""
+        if self.primes is None:
+            raise ValueError("no primes: start the engine with --primes DIR")
+        self.primes.select(self, index)
+
     def reset_to_prime(self) -> None:
+        """/dancer/reset: LSTM state and pose back to the prime's snapshot."""
         state, poses = self._snapshot
         self.model.state = state
         self._set_poses(poses.copy())
@@ -295,23 +360,48 @@ class Engine:
         self.stats["control_resets"] += 1
 
     def set_mode(self, mode: str) -> None:
+        """'follow' or 'generate' (engine.contract.MODES); ValueError otherwise."""
+        if mode not in MODES:
+            raise ValueError(f"mode {mode!r} is not follow or generate")
         self.mode = mode
 
+    def set_temperature(self, value: float) -> None:
+        """Mixture-weight temperature (> 0, checked by the caller)."""
+        self.temperature = float(value)
+
+    def set_sigma_temperature(self, value: float) -> None:
+        """Spread temperature (>= 0, checked by the caller)."""
+        self.sigma_temperature = float(value)
+
+    def pause(self) -> None:
+        """Stop emitting (the features keep being read, the state is kept)."""
+        self.paused = True
+
+    def resume(self) -> None:
+        self.paused = False
+
     def set_osc_features(self, feats) -> None:
-        """/dancer/features: exactly the model's features, in its order (ValueError otherwise)."""
+        """/dancer/features: exactly the model's features, in its order (ValueError otherwise);
+        used by an `osc` source, ignored by the others."""
         if len(feats) != self.model.n_features:
             raise ValueError(f"takes {self.model.n_features} floats (the model's features: "
                              f"{', '.join(self.model.features)}), got {len(feats)}")
-        if self.source is not None and self.source.kind == "features":
-            self.source.set(feats)
+        if self.source is not None:
+            self.source.set_features(feats)
 
     def status(self) -> tuple:
         """(frame i, fps f, mode s, temperature f, sigma_temperature f, overruns i)."""
         return (int(self.frame), float(self.fps()), self.mode, float(self.temperature),
                 float(self.sigma_temperature), int(self.clock.overruns))
 
+    def beat_now(self) -> tuple[float, float, float] | None:
+        """(tempo BPM, phase rad, confidence 0..1) of the feature stream's beat tracker, or None
+        when it does not run (no audio source, or a model without the beat features)."""
+        stream = self.feature_stream
+        return stream.beat_now if stream is not None and stream.beat else None
+
     def fps(self) -> float:
-        n = min(self.frame, 31)
+        n = min(self.frame, FPS + 1)  # the last second of emissions
         if n < 2:
             return 0.0
         i = self.frame - 1
@@ -320,10 +410,20 @@ class Engine:
 
     # ----- one frame --------------------------------------------------------------------------
 
-    def _good_rows(self, units: np.ndarray, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """units (B, 66), poses_m (B, 66) metres (the same, decoded) -> (good (B,), plausible (B,)):
-        good_output with this engine's model, margin and sampler."""
-        return good_output(units, poses_m, self.model.body_bounds, self._margin_units, self.sampler.last_bad)
+    def _draw(self, pi, mu, sigma) -> np.ndarray:
+        """One mixture draw per dancer, decoded to metres once and, with the bone lock, put back
+        on the skeleton -> (B, 66) float64 metres (non-finite rows left as drawn)."""
+        units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
+        poses = self.model.decode(units)
+        if self.bone_lock:
+            finite = np.isfinite(poses).all(axis=1)
+            poses[finite] = lock_bones(poses[finite], self.model.bone_lengths)
+        return poses
+
+    def _good(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """poses_m (B, 66) metres -> (good (B,), plausible (B,)): good_poses with this engine's
+        model and sampler."""
+        return good_poses(poses_m, self._range_m, self.model.body_bounds, self.sampler.last_bad)
 
     def _restore(self, bad: np.ndarray) -> None:
         """Put the snapshot state back for the dancers flagged in bad (B,) bool."""
@@ -337,7 +437,7 @@ class Engine:
         self.model.state = now
 
     def step(self, feats: np.ndarray) -> np.ndarray:
-        """features (3,) raw -> the poses to emit, (66,) float64 metres for one dancer, (B, 66)
+        """features (F,) raw -> the poses to emit, (66,) float64 metres for one dancer, (B, 66)
         for several; always finite."""
         if self.mode == "follow":
             idx = (self.offsets + self.follow_index) % len(self.prime_poses)
@@ -348,20 +448,17 @@ class Engine:
         frame = self.model.encode(pose_in, np.broadcast_to(feats, (self.dancers, len(feats))))
         pi, mu, sigma = self.model.step(frame)
         self._marks[0] = time.perf_counter()
-        units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
-        if self.bone_lock:
-            finite = np.isfinite(units).all(axis=1)
-            units[finite] = self.model.project(units[finite])
-        decoded = self.model.decode(units)  # (B, 66) metres: once, for the rule and what is fed back
-        good, body_ok = self._good_rows(units, decoded)
+        poses = self._draw(pi, mu, sigma)  # (B, 66) metres: for the rule and what is fed back
+        good, body_ok = self._good(poses)
         if good.all():
-            self.model_poses = decoded
+            self.model_poses = poses
         else:
             bad = ~good
             self.stats["resets"] += int(bad.sum())
             self.stats["collapses"] += int((~body_ok).sum())
             self._restore(bad)
-            poses = decoded if good.any() else self.model_poses.copy()
+            if not good.any():
+                poses = self.model_poses.copy()
             poses[bad] = self._snapshot[1][bad]  # state and pose go back together
             self.model_poses = poses
             self.glide.start(bad, self.last_poses)
@@ -370,30 +467,21 @@ class Engine:
         return self.last_pose
 
     def update_features(self, t_s: float) -> None:
-        """Bring self.features up to time t_s from the source."""
+        """Bring self.features up to time t_s from the source: its newest finite row."""
         if self.source is None:
             return
-        block = self.source.read_new(t_s)
-        if self.source.kind == "features":
-            if len(block):
-                row = np.asarray(block[-1], np.float64)
-                if np.isfinite(row).all():
-                    self.features = row
-            return
-        if block is None or block.size == 0:
-            return
         try:
-            # the stream mixes channels down, replaces NaN/Inf by 0 and clips to [-1, 1]
-            rows = self.feature_stream.push(block)
-        except ValueError:
+            rows = self.source.feature_rows(t_s)
+        except BadAudioBlock:
             self.stats["bad_blocks"] += 1  # wrong shape or dtype: skip it, keep the last features
             return
-        if len(rows):
-            row = np.asarray(rows[-1], np.float64)
-            if np.isfinite(row).all():
-                self.features = row
-            else:
-                self.stats["bad_features"] += 1
+        if rows is None or not len(rows):
+            return
+        row = np.asarray(rows[-1], np.float64)
+        if np.isfinite(row).all():
+            self.features = row
+        else:
+            self.stats["bad_features"] += 1
 
     def tick(self, t_s: float) -> None:
         """One frame at clock time t_s: features, step, sample, emit."""
@@ -470,7 +558,7 @@ class Engine:
                 next_report = t_s + REPORT_S
             if should_stop() or (seconds is not None and (k + 1) / FPS >= seconds - 1e-9):
                 break
-            if getattr(self.source, "finished", False):
+            if self.source is not None and self.source.finished:
                 break  # an audio FILE without --loop has played to its end
             k = self._wait_next()
 
@@ -478,7 +566,7 @@ class Engine:
         """features (T, F) raw, aligned to frames (align_to_frames) -> poses (T, 66) float32 metres
         for one dancer, (T, B, 66) for several."""
         features = np.asarray(features, np.float64)
-        out = np.empty((len(features), self.dancers, 66), np.float32)
+        out = np.empty((len(features), self.dancers, POSE_DIM), np.float32)
         for t in range(len(features)):
             row = features[t]
             self.features = row if np.isfinite(row).all() else self.features

@@ -17,32 +17,17 @@ import os
 
 import numpy as np
 
+from engine.contract import (FORMAT_VERSION, INPUT_FRAME, JOINT_SHAPE, METADATA_KEY, N_COORDS, OUTPUTS_HEAD,
+                             POSE_DIM, REQUIRED_META, state_names)
 from engine.errors import UsageError
 from engine.plausibility import OFF, check_body_range
 from engine.plausibility import limits as body_limits
-from engine.skeleton import REST_POSE_M, joint_bone_lengths, project_to_bones
+from engine.skeleton import REST_POSE_M, joint_bone_lengths
 from engine.normalise import apply_feature_norm, check_feature_norm, pose_to_unit, unit_to_pose
-
-POSE_DIM = 66  # 22 joints x (x, y, z)
-METADATA_KEY = "dancer"
-FORMAT_VERSION = 1
-REQUIRED_META = ("format_version", "fps", "joints", "features", "feature_norm", "pose_min", "pose_max",
-                 "hidden", "mixtures", "sample_rate", "dataset")
-OUTPUTS_HEAD = ("pi_logits", "mu", "sigma")
 
 
 class ModelError(UsageError):
     """The model file is unusable; the message names the file and what is wrong."""
-
-
-def state_names(n_layers: int) -> list[str]:
-    """['h0', 'c0', 'h1', 'c1', ...] in the graph's input order."""
-    return [f"{kind}{layer}" for layer in range(n_layers) for kind in ("h", "c")]
-
-
-def read_metadata(path: str) -> dict:
-    """The `dancer` metadata JSON of an ONNX file, via onnxruntime (no onnx package needed)."""
-    return DancerModel(path).meta
 
 
 class DancerModel:
@@ -110,8 +95,8 @@ class DancerModel:
             raise self._fail(f"metadata mixtures must be a positive integer, got {meta['mixtures']!r}")
         if not (isinstance(meta["features"], list) and meta["features"]):
             raise self._fail("metadata features must be a non-empty list of names")
-        if not (isinstance(meta["joints"], list) and len(meta["joints"]) * 3 == POSE_DIM):
-            raise self._fail(f"metadata joints must list {POSE_DIM // 3} names")
+        if not (isinstance(meta["joints"], list) and len(meta["joints"]) * N_COORDS == POSE_DIM):
+            raise self._fail(f"metadata joints must list {POSE_DIM // N_COORDS} names")
         self.hidden = list(hidden)
         self.mixtures = int(meta["mixtures"])
         self.n_features = len(meta["features"])
@@ -149,7 +134,7 @@ class DancerModel:
             self.prime_poses, self.prime_features = poses, feats
         # the skeleton the model dances on: its prime's bone lengths (the rest pose without a prime)
         self.bone_lengths = joint_bone_lengths(
-            self.prime_poses.reshape(-1, 22, 3) if self.prime_poses is not None else REST_POSE_M)
+            self.prime_poses.reshape(-1, *JOINT_SHAPE) if self.prime_poses is not None else REST_POSE_M)
         # the body-plausibility rule's bounds (engine.plausibility), the training set's, stored at
         # export. A model made before the rule has none and the rule is off for it: its prime alone
         # (one 10 s recording) is far narrower than the training set (measured: it flags half the
@@ -174,9 +159,9 @@ class DancerModel:
     def _check_graph(self) -> None:
         names = state_names(len(self.hidden))
         sizes = [h for h in self.hidden for _ in ("h", "c")]
-        want_in = {"frame": [POSE_DIM + self.n_features]}
+        want_in = {INPUT_FRAME: [POSE_DIM + self.n_features]}
         want_in.update({name: [size] for name, size in zip(names, sizes)})
-        want_out = {"pi_logits": [self.mixtures], "mu": [self.mixtures, POSE_DIM], "sigma": [self.mixtures, POSE_DIM]}
+        want_out = dict(zip(OUTPUTS_HEAD, ([self.mixtures], [self.mixtures, POSE_DIM], [self.mixtures, POSE_DIM])))
         want_out.update({f"{name}_out": [size] for name, size in zip(names, sizes)})
         for kind, got, want in (("input", self.session.get_inputs(), want_in),
                                 ("output", self.session.get_outputs(), want_out)):
@@ -204,16 +189,6 @@ class DancerModel:
     def decode(self, units: np.ndarray) -> np.ndarray:
         """units (B, 66) normalised -> (B, 66) float64 metres."""
         return unit_to_pose(units, self.pose_min, self.pose_max)
-
-    def project(self, units: np.ndarray) -> np.ndarray:
-        """units (B, 66) normalised -> (B, 66) float32 normalised, every bone back at `bone_lengths`.
-
-        What keeps free-running generation on the skeleton (engine.skeleton.project_to_bones);
-        the engine and the evaluation apply it to every sampled pose.
-        """
-        metres = self.decode(units).reshape(-1, 22, 3)
-        fixed = project_to_bones(metres, self.bone_lengths).reshape(np.shape(units))
-        return pose_to_unit(fixed, self.pose_min, self.pose_max)
 
     # ----- state and step ---------------------------------------------------------------------
 
@@ -244,13 +219,12 @@ class DancerModel:
         def bind(method, name, array):
             method(name, "cpu", 0, np.float32, list(array.shape), array.ctypes.data)
 
-        bind(binding.bind_input, "frame", self._frame)
+        bind(binding.bind_input, INPUT_FRAME, self._frame)
         for name, buf_in, buf_out in zip(self._state_names, self._states[src], self._states[dst]):
             bind(binding.bind_input, name, buf_in)
             bind(binding.bind_output, f"{name}_out", buf_out)
-        bind(binding.bind_output, "pi_logits", self._pi)
-        bind(binding.bind_output, "mu", self._mu)
-        bind(binding.bind_output, "sigma", self._sigma)
+        for name, array in zip(OUTPUTS_HEAD, (self._pi, self._mu, self._sigma)):
+            bind(binding.bind_output, name, array)
         return binding
 
     @property
@@ -284,7 +258,8 @@ class DancerModel:
         self._current = 1 - self._current
         return self._pi, self._mu, self._sigma
 
-    def rollout(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """frames (T, B, 66 + F) -> stacked copies (T, B, K), (T, B, K, 66), (T, B, K, 66)."""
+    def step_frames(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """step() over frames (T, B, 66 + F), state carried -> stacked copies (T, B, K), (T, B, K, 66),
+        (T, B, K, 66). (Named apart from export's rollouts, which sample and feed back.)"""
         outs = [tuple(a.copy() for a in self.step(frame)) for frame in frames]
         return tuple(np.stack([o[i] for o in outs]) for i in range(3))

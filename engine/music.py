@@ -22,9 +22,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
+from engine.contract import SAMPLE_RATE  # noqa: F401  (Hz, what every stimulus is written at)
 from engine.errors import UsageError
 
-SAMPLE_RATE = 44_100  # Hz
 PEAK = 0.9  # full-scale peak of every stimulus
 FADE_S = 0.05  # seconds: gain jumps at section boundaries are this short ramps (no clicks)
 KICK_S = 0.30  # seconds: kick drum sample length
@@ -219,69 +219,89 @@ def make_stimulus(name: str, seconds: float = 60.0, seed: int = 0) -> np.ndarray
         for inst in INSTRUMENTS
     }
     root_hz, steps = _scale(spec["key"])
-    out = np.zeros(n)
-
-    tempo = spec["tempo_bpm"]
-    if tempo:
-        beat_s = 60.0 / tempo
-        beats = np.arange(0.0, seconds, beat_s)
-        kick_times = beats if tempo < 130 else beats[(np.arange(len(beats)) % 4) != 3]  # breakbeat gaps
-        out += 0.9 * _place(n, kick_times, _envelope(sections, "kick", seconds, kick_times), _kick())
-        eighths = np.arange(0.0, seconds, beat_s / 2)
-        accent = np.where(np.arange(len(eighths)) % 2 == 1, 1.0, 0.6)  # off-beat hats louder
-        out += 0.35 * _place(n, eighths, accent * _envelope(sections, "hats", seconds, eighths), _hat(rng))
-        # Bass: one note per beat, root and fifth an octave below the low band's top (55-98 Hz).
-        bass_hz = root_hz / 4 * np.where(np.arange(len(beats)) % 4 < 2, 1.0, 2 ** (7 / 12))
-        bass_hz = np.where(bass_hz > 98, bass_hz / 2, bass_hz)
-        beat_idx = np.minimum((t / beat_s).astype(np.int64), len(beats) - 1)
-        within = t - beats[beat_idx]
-        bass = np.sin(2 * np.pi * np.cumsum(bass_hz[beat_idx]) / SAMPLE_RATE) * np.exp(-within / (0.6 * beat_s))
-        out += 0.5 * env["bass"] * bass if "bass" in used else 0.0
-        note_s = beat_s / 2 if spec.get("square") else beat_s
-    else:
-        note_s = 1.3
-
-    # Pad: a triad in the key, one harmonic (200-1000 Hz). float32 phases: the
-    # error (~1e-3 rad) is inaudible and halves the cost.
+    # The parts draw from one generator in this order (rhythm, pad, melody, percussion, noise), so
+    # a seed gives the same audio bit for bit.
+    out, note_s = _rhythm_section(spec, t, seconds, env, used, root_hz, rng)
     if "pad" in used:
-        triad = root_hz * 2 ** (steps[[0, 2, 4]] / 12)
-        t32 = t.astype(np.float32)
-        vib_t = t32
-        pad = np.zeros(n, dtype=np.float32)
-        for k, f in enumerate(triad):
-            ph = np.float32(2 * np.pi * f) * vib_t
-            pad += np.sin(ph + np.float32(k)) + np.float32(0.3) * np.sin(ph + ph)
-        # Slow random swell (aperiodic, +-15 %): a perfectly steady pad has an energy ripple whose
-        # period can fall in pulse clarity's 0.3-1.5 s lag range and read as a "clear pulse".
-        swell = signal.sosfilt(signal.butter(2, 0.8, fs=SAMPLE_RATE / ENV_STEP, output="sos"),
-                               rng.standard_normal(len(t_coarse)))
-        swell = 1.0 + 0.15 * swell / (np.std(swell) + 1e-12)
-        out += 0.15 * env["pad"] * np.repeat(swell, ENV_STEP)[:n] * pad
-
-    # Melody: scale notes, one per note_s, plucked envelope.
-    n_notes = int(np.ceil(seconds / note_s)) + 1
-    degrees = rng.integers(0, len(steps), n_notes)
-    note_hz = 2 * root_hz * 2 ** (steps[degrees] / 12)
-    note_idx = np.minimum((t / note_s).astype(np.int64), n_notes - 1)
-    if "melody" in used:
-        phase = 2 * np.pi * np.cumsum(note_hz[note_idx]) / SAMPLE_RATE
-        tone = np.sign(np.sin(phase)) * 0.5 if spec.get("square") else np.sin(phase)
-        out += 0.25 * env["melody"] * tone * np.exp(-(t - note_idx * note_s) / 0.35)
-
-    # Irregular percussion (no grid): Poisson hit times, hat-like and kick-like hits.
+        out += _pad(t, t_coarse, env["pad"], root_hz, steps, rng)
+    out += _melody(spec, t, seconds, env["melody"], "melody" in used, note_s, root_hz, steps, rng)
     if "perc" in used:
-        hits = np.cumsum(rng.exponential(0.35, int(seconds / 0.35 * 2) + 10))
-        hits = hits[hits < seconds]
-        gains = _envelope(sections, "perc", seconds, hits) * rng.uniform(0.4, 1.0, len(hits))
-        out += 0.3 * _place(n, hits, gains, _hat(rng)) + 0.3 * _place(n, hits[::3], gains[::3], _kick())
-
+        out += _percussion(n, seconds, sections, rng)
     # Continuous noise: shimmer in the high band, rumble in the low band (flux without a pulse).
     if "shimmer" in used:
         out += 0.08 * env["shimmer"] * _band_noise(rng, n, 3300, 6300)
     if "rumble" in used:
         out += 0.25 * env["rumble"] * _band_noise(rng, n, 52, 95)
-
     return _normalise_peak(out)
+
+
+def _rhythm_section(spec: dict, t: np.ndarray, seconds: float, env: dict, used: set, root_hz: float,
+                    rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Kick, hats and bass on the beat grid of spec["tempo_bpm"] (none when 0) -> ((N,) float64, the
+    melody's note length in seconds)."""
+    n = len(t)
+    out = np.zeros(n)
+    tempo = spec["tempo_bpm"]
+    if not tempo:
+        return out, 1.3
+    sections = spec["sections"]
+    beat_s = 60.0 / tempo
+    beats = np.arange(0.0, seconds, beat_s)
+    kick_times = beats if tempo < 130 else beats[(np.arange(len(beats)) % 4) != 3]  # breakbeat gaps
+    out += 0.9 * _place(n, kick_times, _envelope(sections, "kick", seconds, kick_times), _kick())
+    eighths = np.arange(0.0, seconds, beat_s / 2)
+    accent = np.where(np.arange(len(eighths)) % 2 == 1, 1.0, 0.6)  # off-beat hats louder
+    out += 0.35 * _place(n, eighths, accent * _envelope(sections, "hats", seconds, eighths), _hat(rng))
+    # Bass: one note per beat, root and fifth an octave below the low band's top (55-98 Hz).
+    bass_hz = root_hz / 4 * np.where(np.arange(len(beats)) % 4 < 2, 1.0, 2 ** (7 / 12))
+    bass_hz = np.where(bass_hz > 98, bass_hz / 2, bass_hz)
+    beat_idx = np.minimum((t / beat_s).astype(np.int64), len(beats) - 1)
+    within = t - beats[beat_idx]
+    bass = np.sin(2 * np.pi * np.cumsum(bass_hz[beat_idx]) / SAMPLE_RATE) * np.exp(-within / (0.6 * beat_s))
+    out += 0.5 * env["bass"] * bass if "bass" in used else 0.0
+    return out, (beat_s / 2 if spec.get("square") else beat_s)
+
+
+def _pad(t: np.ndarray, t_coarse: np.ndarray, env: np.ndarray, root_hz: float, steps: np.ndarray,
+         rng: np.random.Generator) -> np.ndarray:
+    """A triad in the key, one harmonic (200-1000 Hz), with a slow random swell -> (N,) float64.
+    float32 phases: the error (~1e-3 rad) is inaudible and halves the cost."""
+    n = len(t)
+    triad = root_hz * 2 ** (steps[[0, 2, 4]] / 12)
+    t32 = t.astype(np.float32)
+    pad = np.zeros(n, dtype=np.float32)
+    for k, f in enumerate(triad):
+        ph = np.float32(2 * np.pi * f) * t32
+        pad += np.sin(ph + np.float32(k)) + np.float32(0.3) * np.sin(ph + ph)
+    # Slow random swell (aperiodic, +-15 %): a perfectly steady pad has an energy ripple whose
+    # period can fall in pulse clarity's 0.3-1.5 s lag range and read as a "clear pulse".
+    swell = signal.sosfilt(signal.butter(2, 0.8, fs=SAMPLE_RATE / ENV_STEP, output="sos"),
+                           rng.standard_normal(len(t_coarse)))
+    swell = 1.0 + 0.15 * swell / (np.std(swell) + 1e-12)
+    return 0.15 * env * np.repeat(swell, ENV_STEP)[:n] * pad
+
+
+def _melody(spec: dict, t: np.ndarray, seconds: float, env: np.ndarray, used: bool, note_s: float,
+            root_hz: float, steps: np.ndarray, rng: np.random.Generator) -> np.ndarray | float:
+    """Scale notes, one per note_s seconds, plucked envelope -> (N,) float64, or 0.0 when unused.
+    The notes are drawn even when unused, so the later parts see the same random stream."""
+    n_notes = int(np.ceil(seconds / note_s)) + 1
+    degrees = rng.integers(0, len(steps), n_notes)
+    if not used:
+        return 0.0
+    note_hz = 2 * root_hz * 2 ** (steps[degrees] / 12)
+    note_idx = np.minimum((t / note_s).astype(np.int64), n_notes - 1)
+    phase = 2 * np.pi * np.cumsum(note_hz[note_idx]) / SAMPLE_RATE
+    tone = np.sign(np.sin(phase)) * 0.5 if spec.get("square") else np.sin(phase)
+    return 0.25 * env * tone * np.exp(-(t - note_idx * note_s) / 0.35)
+
+
+def _percussion(n: int, seconds: float, sections, rng: np.random.Generator) -> np.ndarray:
+    """Irregular percussion (no grid): Poisson hit times, hat-like and kick-like hits -> (n,) float64."""
+    hits = np.cumsum(rng.exponential(0.35, int(seconds / 0.35 * 2) + 10))
+    hits = hits[hits < seconds]
+    gains = _envelope(sections, "perc", seconds, hits) * rng.uniform(0.4, 1.0, len(hits))
+    return 0.3 * _place(n, hits, gains, _hat(rng)) + 0.3 * _place(n, hits[::3], gains[::3], _kick())
 
 
 def _normalise_peak(x: np.ndarray) -> np.ndarray:

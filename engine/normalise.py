@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from engine.contract import FEATURE_NAMES, JOINT_SHAPE, POSE_DIM
+
 MIN_SPAN_M = 1e-3  # metres: smallest min-max span, for coordinates that never move
 OUT_OF_RANGE_FRACTION = 0.5  # of a coordinate's training span: beyond it a pose has left the range...
 OUT_OF_RANGE_MIN_M = 0.20  # ...but never less than this: the spine's coordinates span only 2-4 cm
 FLUX_EPS = 1e-4  # added before log10, the spec's floor for silent windows
-FEATURE_NAMES = ("pulse_clarity", "flux_low", "flux_high")
 
 
 def fit_pose_norm(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -26,7 +27,7 @@ def fit_pose_norm(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     poses: (..., 66) or (..., 22, 3) metres. Returns (pose_min, pose_max), each (66,) float64.
     """
-    flat = np.asarray(poses, dtype=np.float64).reshape(-1, 66)
+    flat = np.asarray(poses, dtype=np.float64).reshape(-1, POSE_DIM)
     return flat.min(axis=0), flat.max(axis=0)
 
 
@@ -37,8 +38,8 @@ def _span(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
 def pose_to_unit(poses: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
     """(..., 66) metres -> (..., 66) float32 in 0..1 over the training range."""
     flat = np.asarray(poses, dtype=np.float64)
-    if flat.shape[-2:] == (22, 3):
-        flat = flat.reshape(*flat.shape[:-2], 66)
+    if flat.shape[-2:] == JOINT_SHAPE:
+        flat = flat.reshape(*flat.shape[:-2], POSE_DIM)
     return ((flat - pose_min) / _span(pose_min, pose_max)).astype(np.float32)
 
 

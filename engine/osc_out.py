@@ -10,7 +10,7 @@ timetag "immediately":
 
 Only plain `i` and `f` arguments: liblo, Pd's oscparse and Max reject OSC arrays and blobs.
 The bytes are packed with `struct` (every message here has a fixed size, so the layout is
-precomputed once); they are byte-identical to python-osc's builders (tests/test_osc_out.py).
+precomputed once); they are byte-identical to python-osc's builders (tests/engine/test_osc_out.py).
 `prefix` is configurable ("/dancer" or "/dancer/<i>" for several dancers).
 """
 
@@ -22,13 +22,13 @@ import struct
 
 import numpy as np
 
+from engine.contract import (ADDR_FEATURES, ADDR_FRAME, ADDR_JOINT, ADDR_POSE, FEATURE_NAMES, JOINT_SHAPE,
+                             N_COORDS, N_JOINTS, OSC_PREFIX, POSE_DIM)
 from engine.errors import UsageError
 
-DEFAULT_OUT = "127.0.0.1:9000"
 BUNDLE_HEAD = b"#bundle\x00" + struct.pack(">Q", 1)  # NTP timetag 1 = "immediately"
-N_POSE_FLOATS = 66
-N_JOINTS = 22
 MM_PER_M = 1000.0
+FLOAT_BYTES = 4  # an OSC `f` argument
 
 
 def osc_string(text: str) -> bytes:
@@ -55,10 +55,6 @@ def encode_message(address: str, args: list) -> bytes:
     return osc_string(address) + osc_string(tags) + b"".join(payload)
 
 
-def _element(message: bytes) -> bytes:
-    return struct.pack(">i", len(message)) + message
-
-
 def parse_hostport(text: str, what: str = "--osc-out", allow_zero: bool = False) -> tuple[str, int]:
     """'HOST:PORT' -> (host, port); UsageError naming the option otherwise. allow_zero: port 0
     (any free port) is accepted, for a listening socket."""
@@ -80,7 +76,7 @@ class FrameEncoder:
     (x, y, z) -> (x, z, -y)). units: "m" or "mm".
     """
 
-    def __init__(self, prefix: str = "/dancer", joints: bool = True, up: str = "z", units: str = "m",
+    def __init__(self, prefix: str = OSC_PREFIX, joints: bool = True, up: str = "z", units: str = "m",
                  joint_names: tuple[str, ...] | None = None):
         if up not in ("z", "y"):
             raise UsageError(f"--up {up!r}: choose z or y")
@@ -96,27 +92,27 @@ class FrameEncoder:
         self.up = up
         self.scale = MM_PER_M if units == "mm" else 1.0
         p = self.prefix
-        self._frame_head = osc_string(p + "/frame") + osc_string(",i")
-        self._pose_head = osc_string(p + "/pose") + osc_string("," + "f" * N_POSE_FLOATS)
-        self._joint_heads = [osc_string(f"{p}/joint/{name}") + osc_string(",fff") for name in joint_names]
+        self._frame_head = osc_string(p + ADDR_FRAME) + osc_string(",i")
+        self._pose_head = osc_string(p + ADDR_POSE) + osc_string("," + "f" * POSE_DIM)
+        self._joint_heads = [osc_string(f"{p}{ADDR_JOINT}{name}") + osc_string(",fff") for name in joint_names]
         # Every message has a fixed size, so each element's size prefix is a constant.
         self._frame_el = struct.pack(">i", len(self._frame_head) + 4) + self._frame_head
-        self._pose_el = struct.pack(">i", len(self._pose_head) + 4 * N_POSE_FLOATS) + self._pose_head
-        self._joint_els = [struct.pack(">i", len(h) + 12) + h for h in self._joint_heads]
-        self._pose_struct = struct.Struct(">66f")
-        self._set_feature_count(3)
-        self._buf = np.empty((N_JOINTS, 3), np.float64)
+        self._pose_el = struct.pack(">i", len(self._pose_head) + FLOAT_BYTES * POSE_DIM) + self._pose_head
+        self._joint_els = [struct.pack(">i", len(h) + FLOAT_BYTES * N_COORDS) + h for h in self._joint_heads]
+        self._pose_struct = struct.Struct(f">{POSE_DIM}f")
+        self._set_feature_count(len(FEATURE_NAMES))
+        self._buf = np.empty(JOINT_SHAPE, np.float64)
 
     def _set_feature_count(self, n: int) -> None:
         """/features carries all the model's features: n floats (3, or 5 with the beat)."""
         self._n_features = n
-        head = osc_string(self.prefix + "/features") + osc_string("," + "f" * n)
-        self._feat_el = struct.pack(">i", len(head) + 4 * n) + head
+        head = osc_string(self.prefix + ADDR_FEATURES) + osc_string("," + "f" * n)
+        self._feat_el = struct.pack(">i", len(head) + FLOAT_BYTES * n) + head
         self._feat_struct = struct.Struct(f">{n}f")
 
     def convert(self, pose_m: np.ndarray) -> np.ndarray:
         """(66,) metres Z-up -> (66,) float64 in the output frame and units."""
-        src = np.asarray(pose_m, np.float64).reshape(N_JOINTS, 3)
+        src = np.asarray(pose_m, np.float64).reshape(JOINT_SHAPE)
         out = self._buf
         if self.up == "y":
             out[:, 0] = src[:, 0]
@@ -134,9 +130,10 @@ class FrameEncoder:
         parts = [BUNDLE_HEAD, self._frame_el, struct.pack(">i", int(frame_index) & 0x7FFFFFFF),
                  self._pose_el, pose_bytes]
         if self.joints:
+            joint_bytes = FLOAT_BYTES * N_COORDS
             for j, head in enumerate(self._joint_els):
                 parts.append(head)
-                parts.append(pose_bytes[12 * j:12 * j + 12])
+                parts.append(pose_bytes[joint_bytes * j:joint_bytes * (j + 1)])
         f = np.asarray(features, np.float64).reshape(-1)
         if f.shape[0] != self._n_features:
             self._set_feature_count(f.shape[0])

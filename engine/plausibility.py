@@ -1,6 +1,6 @@
 """The body-plausibility rule: a pose whose *shape* leaves what the training data holds is bad output.
 
-The coordinate-range rule (engine.loop.good_rows) only sees single coordinates: a dancer folded
+The coordinate-range rule (engine.loop.good_poses) only sees single coordinates: a dancer folded
 into a crouch, head 2 cm above the root, has every coordinate inside its training range and
 passes it (measured on a model trained on real ballroom dance). This rule looks at the body as a
 whole, with a few distances and one angle that any dance keeps within bounds:
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from engine.contract import JOINT_SHAPE, POSE_DIM
 from engine.skeleton import INDEX
 
 BODY_MEASURES = ("head_root_m", "l_hand_root_m", "r_hand_root_m", "l_foot_root_m", "r_foot_root_m", "torso_up")
@@ -39,7 +40,7 @@ OFF = (np.full(len(BODY_MEASURES), -np.inf), np.full(len(BODY_MEASURES), np.inf)
 def body_measures(poses: np.ndarray) -> np.ndarray:
     """poses (..., 66) or (..., 22, 3) metres -> (..., 6) float64 in BODY_MEASURES order."""
     p = np.asarray(poses, np.float64)
-    p = p.reshape(p.shape[:-1] + (22, 3)) if p.shape[-1] == 66 else p
+    p = p.reshape(p.shape[:-1] + JOINT_SHAPE) if p.shape[-1] == POSE_DIM else p
     root = p[..., INDEX["root"], :]
     out = np.empty(p.shape[:-2] + (len(BODY_MEASURES),))
     for i, name in enumerate(_DISTANCE_JOINTS):

@@ -1,7 +1,8 @@
-"""A folder of priming motions, chosen live by index (`dancer run --primes DIR`, `/dancer/prime i`).
+"""Priming motions: one file (`--prime FILE.npy`) or a folder chosen live by index (`--primes DIR`).
 
 Nothing received over OSC names a file: the folder is given on the command line, its `*.npy`
-files are read once at start-up in sorted name order, and OSC picks one by its index.
+files are read once at start-up in sorted name order, and OSC (`/dancer/prime i`) picks one by
+its index.
 
 Each prime is run through the model at start-up (a few hundred steps each), and the state after
 it kept, so switching at run time is a state copy that never delays a frame.
@@ -13,14 +14,29 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import JOINT_SHAPE, POSE_DIM
 from engine.errors import UsageError
 
 MAX_PRIMES = 64  # start-up time grows with each (one model pass over each prime)
 
 
+def load_prime(path: str) -> tuple[np.ndarray, None]:
+    """FILE.npy (T, 22, 3) or (T, 66) metres, finite -> (poses (T, 66) float64 metres, None)."""
+    try:
+        array = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--prime {path}: cannot read as .npy ({exc})") from None
+    if array.ndim == 3 and array.shape[1:] == JOINT_SHAPE:
+        array = array.reshape(len(array), POSE_DIM)
+    if array.ndim != 2 or array.shape[1] != POSE_DIM or len(array) < 1:
+        raise UsageError(f"--prime {path}: need (T, 22, 3) or (T, 66) metres, got {array.shape}")
+    if not np.isfinite(array).all():
+        raise UsageError(f"--prime {path}: contains NaN or Inf")
+    return array.astype(np.float64), None
+
+
 def load_primes(folder: str) -> list[tuple[str, np.ndarray, None]]:
     """DIR -> [(file name, poses (T, 66) metres float64, None)] in sorted name order."""
-    from engine.run import load_prime
     path = Path(folder)
     if not path.is_dir():
         raise UsageError(f"--primes {folder}: not a folder")
@@ -40,41 +56,15 @@ class PrimeBank:
     """The primes' snapshots, computed with the engine's own model and sampler.
 
     engine: engine.loop.Engine. primes: load_primes() output. The engine's current prime and
-    state are left as they were.
+    state are left as they were. entries: one engine.loop.PrimeState per prime.
     """
 
     def __init__(self, engine, primes: list):
         self.names = [name for name, _, _ in primes]
-        keep = self._capture(engine)
-        self.entries = []
-        for _, poses, feats in primes:
-            engine.prime_poses = np.asarray(poses, np.float64).reshape(-1, 66)
-            engine.prime_features = (np.tile(engine.silence, (len(engine.prime_poses), 1)) if feats is None
-                                     else np.asarray(feats, np.float64).reshape(-1, 3))
-            if hasattr(engine, "offsets"):
-                from engine.loop import prime_offsets
-                engine.offsets = prime_offsets(len(engine.prime_poses), engine.dancers)
-            engine.prime()
-            self.entries.append(self._capture(engine))
-        self._restore(engine, keep)
+        keep = engine.prime_state()
+        self.entries = [engine.set_prime(poses, feats) for _, poses, feats in primes]
+        engine.restore_prime(keep)
         self.current = None
-
-    @staticmethod
-    def _capture(engine) -> dict:
-        out = {"prime_poses": engine.prime_poses, "prime_features": engine.prime_features,
-               "_snapshot": engine._snapshot}
-        if hasattr(engine, "offsets"):
-            out["offsets"] = engine.offsets
-        return out
-
-    @staticmethod
-    def _restore(engine, entry: dict) -> None:
-        for key, value in entry.items():
-            setattr(engine, key, value)
-        state, poses = engine._snapshot
-        engine.model.state = state
-        engine.last_pose = np.array(poses[0] if np.ndim(poses) == 2 and len(poses) == 1 else poses)
-        engine.follow_index = 0
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -83,5 +73,5 @@ class PrimeBank:
         """Switch to prime `index` and restore its snapshot; ValueError when out of range."""
         if not 0 <= index < len(self.entries):
             raise ValueError(f"prime {index} out of range: {len(self.entries)} primes (0-{len(self.entries) - 1})")
-        self._restore(engine, self.entries[index])
+        engine.restore_prime(self.entries[index])
         self.current = index

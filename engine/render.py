@@ -1,7 +1,8 @@
 """Pictures of motion: stick-figure keyframes, the paper's Figure 3 trajectories, GIF animations.
 
 Also the `dancer render MOTION --out FILE.png|FILE.gif` command. MOTION is a .npy (T, 22, 3) or
-(T, 66), or a `dancer run --record` .npz with key "poses".
+(T, 66) metres, such as the OUT.npy that `dancer run --record OUT.npy` and `dancer generate` write,
+or a .npz with the motion under key "poses".
 
 Views are side-on (the x-z plane, Z up); keyframes are spread left to right as in the paper's
 Figure 3, each one shifted by a fixed step so the figures do not overlap.
@@ -14,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import FPS  # frames per second of a motion file
 from engine.errors import UsageError
 from engine.skeleton import BONES, INDEX, as_motion
 
-FPS = 30  # frames per second of a motion file
 FIGURE_STEP_M = 0.9  # metres: horizontal spacing between keyframes
 TRAJ_JOINTS = ("l_hand", "r_hand", "l_toe", "r_toe")
 TRAJ_COLOURS = {"l_hand": "tab:blue", "r_hand": "tab:orange", "l_toe": "tab:green", "r_toe": "tab:red"}
@@ -175,7 +176,8 @@ def load_for_render(path) -> np.ndarray:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("motion", help="MOTION.npy (T, 22, 3) or (T, 66), or a --record .npz")
+    parser.add_argument("motion", help="MOTION.npy (T, 22, 3) or (T, 66) metres (e.g. a `dancer run --record` file), "
+                                       "or a .npz with key 'poses'")
     parser.add_argument("--out", required=True, help="FILE.png (keyframes) or FILE.gif (animation)")
     parser.add_argument("--keyframes", type=int, default=8, help="keyframes in a PNG")
     parser.add_argument("--fps", type=float, default=FPS)

@@ -17,7 +17,8 @@ from math import gcd
 import numpy as np
 from numba import njit
 
-TARGET_RATE = 44_100  # Hz, the feature core's rate
+from engine.contract import SAMPLE_RATE  # Hz, the feature core's rate: what everything is resampled to
+
 TAPS_PER_PHASE = 32  # FIR taps per polyphase branch (input-rate taps)
 KAISER_BETA = 8.6  # about 86 dB stopband for the prototype
 CUTOFF_FRACTION = 0.45  # cutoff in Hz = CUTOFF_FRACTION * min(rate_in, rate_out): 19.8 kHz for 48k -> 44.1k
@@ -74,7 +75,7 @@ def _resample_kernel(x, hist, table, up, down, state, out):
 class Resampler:
     """Resampler(rate_in, rate_out=44100).process(block (n,) float) -> (m,) float64, chunk-invariant."""
 
-    def __init__(self, rate_in: int, rate_out: int = TARGET_RATE):
+    def __init__(self, rate_in: int, rate_out: int = SAMPLE_RATE):
         rate_in, rate_out = int(rate_in), int(rate_out)
         if rate_in <= 0 or rate_out <= 0:
             raise ValueError(f"sample rates must be positive, got {rate_in} -> {rate_out}")

@@ -4,10 +4,9 @@ Options may also come from `--config FILE.toml` (keys = option names with unders
 `osc_out = ["127.0.0.1:9000"]`, `sigma_temperature = 0.5`); the command line wins over the file.
 
 `--record OUT.npy` writes the emitted poses as OUT.npy, float32 (T, 22, 3) metres, and the
-features the steps used as OUT.features.npy, float32 (T, F), F the model's feature count (3, or 5 with the beat). Both are .npy files whose header is
-rewritten in place (fixed size, padded) after the frames are appended and flushed, once a
-second and at exit: a file cut off at any moment is still valid with the frames of its last
-header update, and after SIGINT/SIGTERM it holds every emitted frame.
+features the steps used as OUT.features.npy, float32 (T, F), F the model's feature count (3, or 5
+with the beat), through engine.recorder.Recorder: valid .npy files at any moment, and after
+SIGINT/SIGTERM they hold every emitted frame.
 
 Output: on a TTY, one status line updated in place at 2 Hz; otherwise key=value log lines on
 stderr every LOG_S seconds, plus one at start and one at exit.
@@ -16,22 +15,20 @@ stderr every LOG_S seconds, plus one at start and one at exit.
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
+from engine.contract import DEFAULT_OSC_IN, DEFAULT_OSC_OUT, DEFAULT_VIEW, FPS, MODES, OSC_PREFIX
 from engine.errors import UsageError
 
 LOG_S = 5.0  # seconds between log lines when stderr is not a TTY
-RECORD_FLUSH_S = 1.0  # seconds between .npy header updates
-NPY_HEADER_BYTES = 128  # fixed header size of the recordings, room for any frame count
+MS_PER_S = 1000.0
 
 DEFAULTS = {
-    "model": None, "audio": "noise", "device": None, "osc_out": ["127.0.0.1:9000"], "osc_in": "127.0.0.1:9001",
+    "model": None, "audio": "noise", "device": None, "osc_out": [DEFAULT_OSC_OUT], "osc_in": DEFAULT_OSC_IN,
     "allow": None, "mode": "generate", "prime": None, "temperature": 1.0, "sigma_temperature": 1.0, "seed": 0,
     "seconds": None, "record": None, "no_joints": False, "up": "z", "units": "m", "loop": False, "threads": 1,
     "view": None, "dancers": 1, "prewarm_ms": 0.0, "primes": None, "realtime": False, "no_bone_lock": False,
@@ -42,87 +39,16 @@ TYPES = {"model": str, "audio": str, "device": (str, int), "osc_out": list, "osc
          "threads": int, "view": str, "dancers": int, "prewarm_ms": (int, float), "primes": str, "realtime": bool, "no_bone_lock": bool}
 
 
-class NpyAppender:
-    """A growing float32 .npy of shape (T, *row_shape): append rows, header rewritten in place."""
-
-    def __init__(self, path: str | os.PathLike, row_shape: tuple[int, ...]):
-        self.path = str(path)
-        self.row_shape = tuple(row_shape)
-        self.count = 0
-        self.written = 0
-        try:
-            self.file = open(self.path, "wb")
-        except OSError as exc:
-            raise UsageError(f"--record {self.path}: cannot write ({exc.strerror})") from None
-        self._pending: list[bytes] = []
-        self._write_header()
-
-    def _write_header(self) -> None:
-        shape = (self.written,) + self.row_shape
-        text = "{'descr': '<f4', 'fortran_order': False, 'shape': %r, }" % (shape,)
-        body = text.ljust(NPY_HEADER_BYTES - 10 - 1) + "\n"
-        header = b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body.encode("latin1")
-        assert len(header) == NPY_HEADER_BYTES
-        self.file.seek(0)
-        self.file.write(header)
-        self.file.seek(0, os.SEEK_END)
-
-    def append(self, row) -> None:
-        self._pending.append(np.asarray(row, "<f4").reshape(self.row_shape).tobytes())
-        self.count += 1
-
-    def flush(self) -> None:
-        if self._pending:
-            self.file.write(b"".join(self._pending))
-            self._pending.clear()
-            self.file.flush()
-            self.written = self.count
-            self._write_header()  # only after the data it describes is on disk
-            self.file.flush()
-
-    def close(self) -> None:
-        self.flush()
-        self.file.close()
-
-
-class Recorder:
-    """Poses (T, 22, 3) to OUT.npy and features (T, F) to OUT.features.npy (F: the model's, 3 or 5)."""
-
-    def __init__(self, path: str, n_features: int = 3):
-        path = path if path.endswith(".npy") else path + ".npy"
-        self.path = path
-        self.features_path = path[:-4] + ".features.npy"
-        self.poses = NpyAppender(path, (22, 3))
-        self.feats = NpyAppender(self.features_path, (int(n_features),))
-        self._last_flush = time.monotonic()
-
-    def append(self, pose, feats) -> None:
-        self.poses.append(pose)
-        self.feats.append(feats)
-        now = time.monotonic()
-        if now - self._last_flush >= RECORD_FLUSH_S:
-            self.flush()
-            self._last_flush = now
-
-    def flush(self) -> None:
-        self.poses.flush()
-        self.feats.flush()
-
-    def close(self) -> None:
-        self.poses.close()
-        self.feats.close()
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     # Every default is None so a --config file can fill what the command line left out.
     a = parser.add_argument
     a("--model", help="ONNX model (default: the shipped models/default.onnx)")
     a("--audio", help="mic | noise | osc | an audio FILE (default noise)")
     a("--device", help="input device name or index for --audio mic")
-    a("--osc-out", action="append", metavar="HOST:PORT", help="frame destination, repeatable (default 127.0.0.1:9000)")
-    a("--osc-in", metavar="HOST:PORT", help="control port (default 127.0.0.1:9001)")
+    a("--osc-out", action="append", metavar="HOST:PORT", help=f"frame destination, repeatable (default {DEFAULT_OSC_OUT})")
+    a("--osc-in", metavar="HOST:PORT", help=f"control port (default {DEFAULT_OSC_IN})")
     a("--allow", metavar="CIDR[,CIDR]", help="control senders allowed (required for a non-loopback --osc-in)")
-    a("--mode", choices=("follow", "generate"), help="follow the prime or generate (default generate)")
+    a("--mode", choices=MODES, help="follow the prime or generate (default generate)")
     a("--prime", metavar="FILE.npy", help="priming motion (T, 22, 3) or (T, 66) metres (default: the model's)")
     a("--primes", metavar="DIR", help="folder of prime .npy files, chosen live by /dancer/prime i (sorted name order)")
     a("--temperature", type=float, help="mixture-weight temperature > 0 (default 1)")
@@ -136,8 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--loop", action="store_true", default=None, help="loop an audio FILE")
     a("--config", metavar="FILE.toml", help="options from a TOML file")
     a("--threads", type=int, help="onnxruntime intra-op threads (default 1)")
-    a("--view", nargs="?", const="127.0.0.1:8030", metavar="HOST:PORT",
-      help="serve the live web viewer (default address 127.0.0.1:8030; non-loopback needs --allow)")
+    a("--view", nargs="?", const=DEFAULT_VIEW, metavar="HOST:PORT",
+      help=f"serve the live web viewer (default address {DEFAULT_VIEW}; non-loopback needs --allow)")
     a("--dancers", type=int, help="independent dancers stepped in one batched call; N > 1 sends /dancer/<i>/... "
                                   "(one bundle per dancer per frame; default 1)")
     a("--no-bone-lock", action="store_true", default=None,
@@ -179,7 +105,7 @@ def resolve(args: argparse.Namespace) -> dict:
     for key, default in DEFAULTS.items():
         value = getattr(args, key, None)
         out[key] = value if value is not None else cfg.get(key, default)
-    if out["mode"] not in ("follow", "generate"):
+    if out["mode"] not in MODES:
         raise UsageError(f"mode {out['mode']!r}: choose follow or generate")
     if not out["temperature"] > 0:
         raise UsageError(f"--temperature {out['temperature']}: must be > 0")
@@ -191,74 +117,43 @@ def resolve(args: argparse.Namespace) -> dict:
         raise UsageError(f"--threads {out['threads']}: must be >= 1")
     if out["dancers"] < 1:
         raise UsageError(f"--dancers {out['dancers']}: must be >= 1")
-    if not 0 <= out["prewarm_ms"] < 1000 / 30:
+    if not 0 <= out["prewarm_ms"] < MS_PER_S / FPS:
         raise UsageError(f"--prewarm-ms {out['prewarm_ms']}: must be in [0, 33.3)")
     if out["up"] not in ("z", "y") or out["units"] not in ("m", "mm"):
         raise UsageError(f"up {out['up']!r} / units {out['units']!r}: choose z|y and m|mm")
     return out
 
 
-def default_model_path() -> str:
-    """The shipped model: engine/shipped/default.onnx in an installed wheel (setup.py copies
-    models/default.onnx there at build time), else models/default.onnx in a checkout or editable install."""
-    here = Path(__file__).resolve().parent
-    for candidate in (here / "shipped" / "default.onnx", here.parent / "models" / "default.onnx"):
-        if candidate.is_file():
-            return str(candidate)
-    raise UsageError("no --model given and models/default.onnx is missing; make one with "
-                     "`dancer synth-data`, `dancer train`, `dancer export --out models/default.onnx`")
-
-
-def load_prime(path: str) -> tuple[np.ndarray, None]:
-    try:
-        array = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"--prime {path}: cannot read as .npy ({exc})") from None
-    if array.ndim == 3 and array.shape[1:] == (22, 3):
-        array = array.reshape(len(array), 66)
-    if array.ndim != 2 or array.shape[1] != 66 or len(array) < 1:
-        raise UsageError(f"--prime {path}: need (T, 22, 3) or (T, 66) metres, got {array.shape}")
-    if not np.isfinite(array).all():
-        raise UsageError(f"--prime {path}: contains NaN or Inf")
-    return array.astype(np.float64), None
-
-
-def build_engine(opts: dict, *, source=None, sender=True, control=True, recorder=None, prefix="/dancer"):
-    """The pieces of a live engine from resolved options. Returns the Engine (source started)."""
-    from engine import features, sampler as sampler_mod
+def engine_from_options(opts: dict, *, source=None, sender: bool = True, control: bool = True,
+                        recorder=None, prefix: str = OSC_PREFIX):
+    """The live engine of resolved options (resolve()), through engine.build.build_engine.
+    source: a Source instead of the one --audio names; sender/control False: no OSC out / no
+    control port. -> the Engine (its source not started)."""
+    from engine.build import build_engine
     from engine.control import ControlPort, parse_allow
-    from engine.loop import Engine
-    from engine.model import DancerModel
-    from engine.osc_out import FrameEncoder, OscSender, parse_hostport
+    from engine.model_files import load_model
+    from engine.osc_out import parse_hostport
+    from engine.primes import load_prime, load_primes
     from engine.sources import make_source
 
-    outs = [parse_hostport(x) for x in opts["osc_out"]] if sender else []
+    # every argument is checked before anything slow (model, microphone) is opened
+    outs = [parse_hostport(x) for x in opts["osc_out"]] if sender else None
     allow = parse_allow(opts["allow"])
     prime = load_prime(opts["prime"]) if opts["prime"] else None
-    from engine.primes import PrimeBank, load_primes
     primes = load_primes(opts["primes"]) if opts.get("primes") else None
-    model = DancerModel(opts["model"] or default_model_path(), threads=opts["threads"])
+    model = load_model(opts["model"], threads=opts["threads"])
     if source is None:
         source = make_source(opts["audio"], device=opts["device"], loop=opts["loop"], seed=opts["seed"])
     port = ControlPort(opts["osc_in"], allow=allow, prefix=prefix) if control else None
-    features.warm_up()
-    sampler_mod.warm_up()
-    n = opts["dancers"]
-    prefixes = [prefix] if n == 1 else [f"{prefix}/{i}" for i in range(n)]  # /dancer/<i>/... for several
-    encoders = [FrameEncoder(prefix=p, joints=not opts["no_joints"], up=opts["up"], units=opts["units"])
-                for p in prefixes]
-    engine = Engine(model, sampler_mod.MixtureSampler(seed=opts["seed"], batch=n), source=source,
-                    sender=OscSender(outs) if sender else None, encoder=encoders,
-                    control=port, mode=opts["mode"], temperature=opts["temperature"],
-                    sigma_temperature=opts["sigma_temperature"], prime=prime, recorder=recorder,
-                    dancers=n, prewarm_ms=opts["prewarm_ms"], bone_lock=not opts["no_bone_lock"])
-    if primes:
-        engine.primes = PrimeBank(engine, primes)
-    return engine
+    return build_engine(model, source=source, seed=opts["seed"], mode=opts["mode"], temperature=opts["temperature"],
+                        sigma_temperature=opts["sigma_temperature"], prime=prime, primes=primes,
+                        dancers=opts["dancers"], osc_out=outs, prefix=prefix, joints=not opts["no_joints"],
+                        up=opts["up"], units=opts["units"], control=port, recorder=recorder,
+                        prewarm_ms=opts["prewarm_ms"], bone_lock=not opts["no_bone_lock"])
 
 
 def status_fields(engine) -> str:
-    n = min(engine.frame, 30)
+    n = min(engine.frame, FPS)  # the last second
     step = engine.step_ms[[(engine.frame - 1 - i) % len(engine.step_ms) for i in range(n)]] if n else np.zeros(1)
     f = engine.features
     stats = dict(engine.stats)
@@ -312,14 +207,16 @@ def main(args: argparse.Namespace) -> int:
     engine = None
     viewer = None
     try:
-        engine = build_engine(opts)
+        engine = engine_from_options(opts)
         if opts["view"]:
             from engine.control import parse_allow
             from engine.viewer import Viewer
             viewer = Viewer(opts["view"], allow=parse_allow(opts["allow"])).start().attach(engine)
             print(f"event=view url={viewer.url}", file=sys.stderr, flush=True)
         if opts["record"]:
-            recorder = engine.recorder = Recorder(opts["record"], engine.model.n_features)
+            from engine.recorder import Recorder
+            recorder = Recorder(opts["record"], engine.model.n_features)
+            engine.set_recorder(recorder)
         if opts["realtime"]:
             from engine.loop import set_realtime
             why = set_realtime()

@@ -28,6 +28,8 @@ import math
 import numba
 import numpy as np
 
+from engine.contract import POSE_DIM
+
 TEMPERATURE_ARGMAX = 1e-6  # below this mixture temperature the draw is the argmax (0-limit)
 UNIT_MID = 0.5  # normalised-pose value used for a non-finite mean: the middle of the 0..1 range
 _U53_SCALE = 1.0 / 9007199254740992.0  # 2**-53: top 53 bits of a uint64 -> [0, 1)
@@ -145,7 +147,7 @@ def stream_state(seed: int, dancer: int) -> np.ndarray:
 class MixtureSampler:
     """Seeded mixture draws for `batch` dancers, each with its own reproducible stream."""
 
-    def __init__(self, seed: int = 0, batch: int = 1, n_dim: int = 66):
+    def __init__(self, seed: int = 0, batch: int = 1, n_dim: int = POSE_DIM):
         self.n_dim = int(n_dim)
         self.reset(seed=seed, batch=batch)
 

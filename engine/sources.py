@@ -1,15 +1,21 @@
 """Where the engine's input comes from: `mic`, an audio FILE, `noise`, or features over `osc`.
 
-One small interface:
+One small interface, the same for every source, so the engine never asks which kind it has:
 
+    src.open_features(names)       the model's feature names, once, before the first frame
+                                   (audio sources build their feature stream for them)
     src.start()
-    src.read_new(t_s) -> ndarray   audio sources: (n, C) float32 samples new since the last call
-                                   (t_s = engine clock time; file and noise sources use it to play
-                                   in real time); the `osc` source: (n, F) feature rows, n 0 or 1
+    src.feature_rows(t_s) -> (n, F) float64 feature rows new up to clock time t_s, or None;
+                                   BadAudioBlock for an audio block the stream cannot take
+    src.set_features(values)       /dancer/features: the `osc` source uses them, the others ignore them
     src.stop()
-    src.kind                       "audio" or "features"
+    src.kind                       "audio" or "features", for display
     src.sample_rate, src.channels
     src.stats                      dict: overflows, errors, reopens, ...
+
+Underneath, `read_new(t_s)` is what each source produces: audio sources (n, C) float32 samples
+new since the last call (t_s = engine clock time; file and noise sources use it to play in real
+time); the `osc` source (n, F) feature rows, n 0 or 1.
 
 The microphone is captured in a child process (engine/capture.py); one reader thread copies its
 blocks into a single-producer / single-consumer ring (numpy array + write/read counters; each
@@ -32,6 +38,7 @@ import time
 import numpy as np
 
 from engine.capture import FLAG_OVERFLOW, HEADER
+from engine.contract import FEATURE_NAMES, SAMPLE_RATE
 from engine.errors import UsageError
 
 RING_S = 4.0  # seconds of audio the mic ring holds
@@ -81,19 +88,47 @@ class RingBuffer:
         return out
 
 
+class BadAudioBlock(ValueError):
+    """An audio block the feature stream cannot take (wrong shape or dtype): the engine skips it."""
+
+
 class Source:
+    """An audio source: its samples go through a feature stream built for the model's features."""
+
     kind = "audio"
-    sample_rate = 44_100
+    sample_rate = SAMPLE_RATE
     channels = 1
+    feature_stream = None  # engine.features.FeatureStream once open_features() ran
+    finished = False  # True once a file source without loop has played to its end
 
     def __init__(self):
         self.stats = {"overflows": 0, "errors": 0, "reopens": 0}
+
+    def open_features(self, names) -> None:
+        """names: the model's feature names, in its order."""
+        from engine.features import FeatureStream  # deferred: numba compiles on first import
+        self.feature_stream = FeatureStream(self.sample_rate, names=names)
 
     def start(self) -> None:
         pass
 
     def read_new(self, t_s: float) -> np.ndarray:
         raise NotImplementedError
+
+    def feature_rows(self, t_s: float) -> np.ndarray | None:
+        """The feature rows (n, F) float64 completed by the audio up to t_s, or None when no audio
+        came. BadAudioBlock when a block is not audio the stream can take."""
+        block = self.read_new(t_s)
+        if block is None or block.size == 0:
+            return None
+        try:
+            # the stream mixes channels down, replaces NaN/Inf by 0 and clips to [-1, 1]
+            return self.feature_stream.push(block)
+        except ValueError as exc:
+            raise BadAudioBlock(str(exc)) from None
+
+    def set_features(self, values) -> None:
+        """/dancer/features: an audio source computes its own, so received values are ignored."""
 
     def stop(self) -> None:
         pass
@@ -143,7 +178,7 @@ class FileSource(ArraySource):
 class NoiseSource(Source):
     """White noise at `level` RMS, generated in real time up to t_s."""
 
-    def __init__(self, level: float = NOISE_LEVEL, seed: int = 0, sample_rate: int = 44_100):
+    def __init__(self, level: float = NOISE_LEVEL, seed: int = 0, sample_rate: int = SAMPLE_RATE):
         super().__init__()
         self.level = level
         self.sample_rate = sample_rate
@@ -162,19 +197,31 @@ class OscFeatureSource(Source):
 
     kind = "features"
 
-    def __init__(self, n_features: int = 3):
+    def __init__(self, n_features: int = len(FEATURE_NAMES)):
         super().__init__()
-        self.n_features = int(n_features)  # the engine sets it to the model's count
+        self.n_features = int(n_features)  # open_features() sets it to the model's count
         self._newest = None
         self.stats["received"] = 0
+
+    def open_features(self, names) -> None:
+        self.n_features = len(names)
 
     def set(self, features) -> None:
         self._newest = np.asarray(features, np.float64).reshape(1, self.n_features)
         self.stats["received"] += 1
 
+    set_features = set
+
     def read_new(self, t_s: float) -> np.ndarray:
         out, self._newest = self._newest, None
         return np.zeros((0, self.n_features)) if out is None else out
+
+    def feature_rows(self, t_s: float) -> np.ndarray | None:
+        """The newest row received since the last call, (1, F) float64, or None (none, or not finite)."""
+        block = self.read_new(t_s)
+        if not len(block) or not np.isfinite(block[-1]).all():
+            return None
+        return np.asarray(block[-1:], np.float64)
 
 
 class MicSource(Source):

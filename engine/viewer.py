@@ -48,13 +48,13 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import DEFAULT_VIEW, FEATURE_NAMES, MODES, OSC_PREFIX, POSE_DIM
 from engine.errors import UsageError
 
-DEFAULT_VIEW = "127.0.0.1:8030"
 WEB_DIR = Path(__file__).resolve().parent / "web"
 WS_PATH = "/ws"
 HEADER_FLOATS = 11  # 8 engine values + the beat's tempo, phase, confidence
-FRAME_FLOATS = HEADER_FLOATS + 3 + 66  # for a 3-feature model: header, features, 66 pose coordinates
+FRAME_FLOATS = HEADER_FLOATS + len(FEATURE_NAMES) + POSE_DIM  # for a 3-feature model: header, features, pose
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")  # Host names always accepted (with our port)
 PENDING_FRAMES = 8  # frames handed over but not yet fanned out (the loop keeps up in practice)
 CLIENT_QUEUE_FRAMES = 60  # 2 s of frames: a client this far behind is dropped
@@ -69,8 +69,8 @@ CONTROL_PER_TICK = 16  # applied per frame at most, so a flood costs a bounded s
 MAX_MESSAGE_BYTES = 4096  # a control message is a few dozen bytes
 START_TIMEOUT_S = 5.0
 CLOSE_TIMEOUT_S = 0.5  # closing handshake wait per client, so stopping stays well under a second
-MODE_CODES = {"follow": 0.0, "generate": 1.0}
-PREFIX = "/dancer"
+MODE_CODES = {mode: float(code) for code, mode in enumerate(MODES)}  # follow 0, generate 1
+PREFIX = OSC_PREFIX
 
 log = logging.getLogger("dancer.viewer")
 
@@ -164,8 +164,8 @@ class Viewer:
         if not self._clients:
             return
         n_feat = len(features)
-        if self._buf.shape[0] != HEADER_FLOATS + n_feat + 66:
-            self._buf = np.zeros(HEADER_FLOATS + n_feat + 66, "<f8")
+        if self._buf.shape[0] != HEADER_FLOATS + n_feat + POSE_DIM:
+            self._buf = np.zeros(HEADER_FLOATS + n_feat + POSE_DIM, "<f8")
         buf = self._buf
         n = engine.frame
         buf[0] = index
@@ -176,8 +176,7 @@ class Viewer:
         buf[5] = engine.clock.overruns
         buf[6] = 1.0 if engine.paused else 0.0
         buf[7] = MODE_CODES.get(engine.mode, -1.0)
-        stream = getattr(engine, "feature_stream", None)
-        beat = stream.beat_now if stream is not None and stream.beat else None
+        beat = engine.beat_now()
         buf[8:11] = beat if beat is not None else (0.0, -1.0, 0.0)
         buf[HEADER_FLOATS:HEADER_FLOATS + n_feat] = features
         buf[HEADER_FLOATS + n_feat:] = pose
@@ -202,7 +201,7 @@ class Viewer:
             client, address, args = self._control.popleft()
             n += 1
             self.stats["control"] += 1
-            reply, did_change = dispatch(engine, address, args)
+            reply, did_change = viewer_command(engine, address, args)
             changed |= did_change
             if reply is not None:
                 self._send_text(client, json.dumps({"type": "reply", "address": reply[0], "args": reply[1]}))
@@ -400,13 +399,11 @@ class Viewer:
 
 # ----- pure helpers ---------------------------------------------------------------------------
 
-def dispatch(engine, address: str, args: list) -> tuple[tuple[str, list] | None, bool]:
-    """One control message through engine.control's table (the OSC port's checks and handlers).
-
-    -> (reply (address, args) or None, whether the engine changed).
-    """
-    from engine.control import dispatch as control_dispatch
-    reply = control_dispatch(engine, address, args, PREFIX)
+def viewer_command(engine, address: str, args: list) -> tuple[tuple[str, list] | None, bool]:
+    """One control message from the page through engine.control.handle_message (the OSC port's
+    checks and handlers) -> (reply (address, args) or None, whether the engine changed)."""
+    from engine.control import handle_message
+    reply = handle_message(engine, address, args, PREFIX)
     if reply is None:
         return None, True
     if reply[0] == PREFIX + "/error":
@@ -421,10 +418,9 @@ def state_message(engine) -> dict:
 
 def hello_message(engine=None) -> dict:
     """The page's first message: skeleton, the model's feature names, the frame layout."""
-    from engine.features import FEATURE_NAMES
     from engine.skeleton import BONES, JOINTS
     model = getattr(engine, "model", None)
     names = list(getattr(model, "features", None) or FEATURE_NAMES)
     return {"type": "hello", "joints": list(JOINTS), "bones": [list(map(int, b)) for b in BONES],
-            "features": names, "frame_floats": HEADER_FLOATS + len(names) + 66, "header_floats": HEADER_FLOATS,
+            "features": names, "frame_floats": HEADER_FLOATS + len(names) + POSE_DIM, "header_floats": HEADER_FLOATS,
             "modes": list(MODE_CODES)}

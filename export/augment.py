@@ -16,22 +16,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from engine.contract import JOINT_SHAPE, POSE_DIM
+
 
 def yaw_range(motion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """motion (..., 22, 3) or (..., 66) metres -> (pose_min, pose_max) (66,) each: per joint, x and y
     within +-(its largest horizontal distance from the root axis), z as in the data. The range every
     rotation about Z of the data falls in."""
-    m = np.asarray(motion, np.float64).reshape(-1, 22, 3)
+    m = np.asarray(motion, np.float64).reshape(-1, *JOINT_SHAPE)
     radius = np.sqrt(m[:, :, 0] ** 2 + m[:, :, 1] ** 2).max(axis=0)  # (22,)
     lo = np.stack([-radius, -radius, m[:, :, 2].min(axis=0)], axis=1)
     hi = np.stack([radius, radius, m[:, :, 2].max(axis=0)], axis=1)
-    return lo.reshape(66), hi.reshape(66)
+    return lo.reshape(POSE_DIM), hi.reshape(POSE_DIM)
 
 
 def rotate_yaw(poses, theta):
     """poses (..., 66) metres (numpy or torch), theta (...) radians, broadcast over the leading axes
     -> the poses rotated by theta about the vertical (Z) axis through the root."""
-    xyz = poses.reshape(*poses.shape[:-1], 22, 3)
+    xyz = poses.reshape(*poses.shape[:-1], *JOINT_SHAPE)
     if isinstance(poses, np.ndarray):
         c, s, out = np.cos(theta), np.sin(theta), xyz.copy()
     else:  # torch

@@ -50,8 +50,9 @@ from pathlib import Path
 import numpy as np
 from scipy import interpolate, signal
 
+from engine.contract import FPS, JOINT_SHAPE, JOINTS
 from engine.errors import UsageError
-from engine.skeleton import BONES, FK_ORDER, INDEX, JOINTS, N_JOINTS, PARENTS, QUALISYS_NAMES, as_motion, root_centre
+from engine.skeleton import BONES, FK_ORDER, INDEX, PARENTS, QUALISYS_NAMES, as_motion, root_centre
 
 UNIT_TO_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 UNIT_WORDS = {"m": "metres", "cm": "centimetres", "mm": "millimetres", "in": "inches"}
@@ -405,7 +406,7 @@ def _map_joints(markers: dict[str, np.ndarray], used: dict[str, dict[str, float]
     """markers name -> (T, 3) -> (T, 22, 3) by the resolved mapping (weighted means). zero_is_gap:
     a marker at exactly (0, 0, 0) is unseen (optical capture); a BVH joint may sit there."""
     n = len(next(iter(markers.values())))
-    out = np.full((n, N_JOINTS, 3), np.nan)
+    out = np.full((n, *JOINT_SHAPE), np.nan)
     for name, weights in used.items():
         acc = np.zeros((n, 3))
         for marker, w in weights.items():
@@ -530,7 +531,7 @@ def _read_markers(path: Path, suffix: str, units: str | None, up: str):
     return _read_bvh(path, units=units, up=up)
 
 
-def load_motion_info(path, fps: float = 30, mapping=None, layout: str | None = None, smooth_hz: float | None = None,
+def load_motion_info(path, fps: float = FPS, mapping=None, layout: str | None = None, smooth_hz: float | None = None,
                      fill_gap_s: float = 0.5, long_gaps: str = "error", units: str | None = None,
                      up: str | None = None, rate_hz: float | None = None,
                      check_height: bool = True) -> tuple[np.ndarray, dict]:
@@ -588,7 +589,7 @@ def load_motion_info(path, fps: float = 30, mapping=None, layout: str | None = N
     return root_centre(motion).astype(np.float32), info
 
 
-def load_motion(path, fps: float = 30, mapping=None, smooth_hz: float | None = None, fill_gap_s: float = 0.5,
+def load_motion(path, fps: float = FPS, mapping=None, smooth_hz: float | None = None, fill_gap_s: float = 0.5,
                 long_gaps: str = "error", units: str | None = None, up: str | None = None,
                 layout: str | None = None, rate_hz: float | None = None, check_height: bool = True) -> np.ndarray:
     """Read a motion file. Returns (T, 22, 3) float32 metres, Z up, root-centred, at `fps`."""

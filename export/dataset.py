@@ -25,11 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from engine import normalise
+from engine.contract import FEATURE_NAMES, FPS, JOINT_SHAPE, MANIFEST_NAME, N_JOINTS, POSE_DIM, SPLITS
 from engine.errors import UsageError
 
-N_JOINTS = 22
-FPS = 30  # motion frames per second, fixed by the contract
-SPLITS = ("train", "val", "test")
 RECORDING_KEYS = ("id", "motion", "audio", "dancer", "stimulus", "split")
 CACHE_DIR = "features"
 
@@ -61,7 +59,7 @@ class Norms:
 
     def frames(self, motion: np.ndarray, features: np.ndarray) -> np.ndarray:
         """motion (T, 22, 3) metres, features (T, 3) raw -> (T, 69) float32 model inputs."""
-        poses = normalise.pose_to_unit(motion.reshape(-1, 66), self.pose_min, self.pose_max)
+        poses = normalise.pose_to_unit(motion.reshape(-1, POSE_DIM), self.pose_min, self.pose_max)
         return np.concatenate([poses, normalise.apply_feature_norm(features, self.feature_norm)], axis=1)
 
 
@@ -73,7 +71,7 @@ class Dataset:
     joints: list[str]
     recordings: list[Recording]
     manifest: dict = field(repr=False, default_factory=dict)
-    feature_names: tuple = normalise.FEATURE_NAMES  # the columns of every recording's features
+    feature_names: tuple = FEATURE_NAMES  # the columns of every recording's features
 
     def split(self, name: str) -> list[Recording]:
         return [r for r in self.recordings if r.split == name]
@@ -84,11 +82,11 @@ class Dataset:
 
 
 def _read_manifest(root: Path) -> dict:
-    path = root / "manifest.json"
+    path = root / MANIFEST_NAME
     if not root.is_dir():
         raise UsageError(f"{root}: not a dataset folder (no such directory)")
     if not path.is_file():
-        raise UsageError(f"{path}: missing; a dataset folder needs manifest.json")
+        raise UsageError(f"{path}: missing; a dataset folder needs {MANIFEST_NAME}")
     try:
         manifest = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -125,7 +123,7 @@ def _load_motion(path: Path, rec_id: str) -> np.ndarray:
         motion = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise UsageError(f"{path}: not a readable .npy array ({str(exc).splitlines()[0]})") from None
-    if motion.ndim != 3 or motion.shape[1:] != (N_JOINTS, 3) or motion.shape[0] < 2:
+    if motion.ndim != 3 or motion.shape[1:] != JOINT_SHAPE or motion.shape[0] < 2:
         raise UsageError(f"{path}: motion has shape {motion.shape}; expected (T >= 2, 22, 3)")
     if not np.all(np.isfinite(motion)):
         raise UsageError(f"{path}: motion contains NaN or Inf")
@@ -137,7 +135,7 @@ def _audio_key(audio_path: Path, n_frames: int) -> dict:
     return {"audio": audio_path.name, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "n_frames": n_frames}
 
 
-def _compute_features(audio_path: Path, n_frames: int, raw_cache: dict, names=normalise.FEATURE_NAMES) -> np.ndarray:
+def _compute_features(audio_path: Path, n_frames: int, raw_cache: dict, names=FEATURE_NAMES) -> np.ndarray:
     """(n_frames, F) raw features `names` aligned to motion frames, computed by the engine's own
     code (engine.features.extract); one extraction per audio file per load."""
     from engine import audio_io, features  # lazy: a warm cache needs neither (nor numba's compile)
@@ -149,17 +147,17 @@ def _compute_features(audio_path: Path, n_frames: int, raw_cache: dict, names=no
 
 
 def _features_for(root: Path, rec_id: str, audio_path: Path, n_frames: int, raw_cache: dict,
-                  names=normalise.FEATURE_NAMES) -> np.ndarray:
+                  names=FEATURE_NAMES) -> np.ndarray:
     if not audio_path.is_file():
         raise UsageError(f"{audio_path}: audio file of recording {rec_id!r} is missing")
     names = tuple(names)
     # one cache file per feature set: the 3 features keep ID.npy, another set gets ID.<names>.npy,
     # and its key names the features, so 3- and 5-feature runs on one dataset never read each other's
-    stem = rec_id if names == normalise.FEATURE_NAMES else f"{rec_id}.{'+'.join(names)}"
+    stem = rec_id if names == FEATURE_NAMES else f"{rec_id}.{'+'.join(names)}"
     cache = root / CACHE_DIR / f"{stem}.npy"
     key_path = cache.with_suffix(".json")
     key = _audio_key(audio_path, n_frames)
-    if names != normalise.FEATURE_NAMES:
+    if names != FEATURE_NAMES:
         key["features"] = list(names)
     try:
         if cache.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == key:
@@ -180,7 +178,7 @@ def _features_for(root: Path, rec_id: str, audio_path: Path, n_frames: int, raw_
     return feats
 
 
-def load_dataset(path: str | os.PathLike, progress: bool = False, features=normalise.FEATURE_NAMES) -> Dataset:
+def load_dataset(path: str | os.PathLike, progress: bool = False, features=FEATURE_NAMES) -> Dataset:
     """Read DIR (see the module docstring). UsageError, one line naming the file, when unusable.
     features: the feature names to compute (engine.features.ALL_FEATURE_NAMES holds the known ones)."""
     root = Path(path)
@@ -203,13 +201,13 @@ def load_dataset(path: str | os.PathLike, progress: bool = False, features=norma
                    recordings, manifest, tuple(features))
 
 
-def fit_norms(train: list[Recording], features=normalise.FEATURE_NAMES, yaw_augment: bool = False) -> Norms:
+def fit_norms(train: list[Recording], features=FEATURE_NAMES, yaw_augment: bool = False) -> Norms:
     """Fit pose min-max and feature normalisation (of the feature names `features`) on the training
     recordings only. yaw_augment: the pose range of every heading (export.augment.yaw_range), for
     training on windows rotated about the vertical."""
     if not train:
         raise UsageError("the dataset has no recordings with split 'train'")
-    poses = np.concatenate([r.motion.reshape(-1, 66) for r in train])
+    poses = np.concatenate([r.motion.reshape(-1, POSE_DIM) for r in train])
     if yaw_augment:
         from export.augment import yaw_range
         pose_min, pose_max = yaw_range(poses)
@@ -247,7 +245,7 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
         # uniformly from torch's global generator (export/augment.py), so the poses are kept in metres
         self.yaw_augment = bool(yaw_augment)
         if yaw_augment:
-            self.metres = [torch.from_numpy(r.motion.reshape(-1, 66).astype(np.float32)) for r in recordings]
+            self.metres = [torch.from_numpy(r.motion.reshape(-1, POSE_DIM).astype(np.float32)) for r in recordings]
             self.pose_lo = torch.as_tensor(norms.pose_min, dtype=torch.float32)
             self.pose_span = torch.as_tensor(np.maximum(norms.pose_max - norms.pose_min, normalise.MIN_SPAN_M),
                                              dtype=torch.float32)
@@ -269,9 +267,9 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
             theta = float(torch.rand(()) * 2 * math.pi - math.pi)
             poses = rotate_yaw(self.metres[rec][start:start + self.seq_len + 1], theta)
             units = (poses - self.pose_lo) / self.pose_span
-            x = torch.cat([units[:-1], frames[start:start + self.seq_len, 66:]], dim=1)
+            x = torch.cat([units[:-1], frames[start:start + self.seq_len, POSE_DIM:]], dim=1)
             return x, units[1:]
-        return frames[start:start + self.seq_len], frames[start + 1:start + self.seq_len + 1, :66]
+        return frames[start:start + self.seq_len], frames[start + 1:start + self.seq_len + 1, :POSE_DIM]
 
 
 def with_features_of(recordings: list[Recording], donors: list[Recording]) -> list[Recording]:

@@ -40,10 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import AUDIO_DIR, FEATURE_NAMES, FPS, JOINTS, MANIFEST_NAME, MOTION_DIR, SPLITS
 from engine.errors import UsageError
-from engine.skeleton import BONES, JOINTS, bone_lengths
+from engine.skeleton import BONES, bone_lengths
 
-FPS = 30  # the contract's motion rate
 TEST_FRACTION = 0.10
 VAL_FRACTION = 0.15
 MIN_VAL_FROM = 10  # at least MIN_VAL recordings in validation from this many recordings on
@@ -52,7 +52,6 @@ BONE_SPREAD_MAX = 0.10  # std / mean of a bone's length: above this the joints a
 ROOT_CENTRED_TOL_M = 1e-4
 AUDIO_SHORT_TOL_S = 0.5  # an audio file this much shorter than its motion is a problem
 MIN_TRAIN_SECONDS = 10.0  # shorter recordings give no window at train's default --seq-len 300
-FEATURE_NAMES = ("pulse_clarity", "flux_low", "flux_high")
 ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
 
 
@@ -66,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add.add_argument("motion", help="motion file: .tsv (Qualisys), .c3d, .bvh, .npy or .npz")
     add.add_argument("--audio", required=True, help="the music the recording was danced to (WAV, FLAC, ...)")
     add.add_argument("--id", default=None, help="recording id (default: the motion file's name without suffix)")
-    add.add_argument("--split", choices=("train", "val", "test"), default=None,
+    add.add_argument("--split", choices=SPLITS, default=None,
                      help="pin the split (default: automatic, re-balanced on every add; see docs/datasets.md)")
     group = add.add_mutually_exclusive_group()
     group.add_argument("--mapping", default=None, help="JSON joint -> marker | [markers] | {marker: weight}")
@@ -111,12 +110,12 @@ def declare_unseen(root: Path, song: Path, description: str | None) -> int:
         raise UsageError(f"{song}: recording {used[0]!r} was danced to this song; a held-out song must be unheard")
     audio, sample_rate = load_audio(song)
     mono = audio.mean(axis=1) if audio.ndim == 2 else audio
-    (root / "audio").mkdir(exist_ok=True)
-    _write_atomic(root / "audio" / "unseen.wav", lambda p: write_wav(p, mono, sample_rate))
+    (root / AUDIO_DIR).mkdir(exist_ok=True)
+    _write_atomic(root / AUDIO_DIR / "unseen.wav", lambda p: write_wav(p, mono, sample_rate))
     stimuli = manifest.setdefault("stimuli", {})
-    stimuli["unseen"] = {"audio": "audio/unseen.wav", "description": description or f"held-out song {song.name}",
+    stimuli["unseen"] = {"audio": f"{AUDIO_DIR}/unseen.wav", "description": description or f"held-out song {song.name}",
                          "in_training": False}
-    _write_atomic(root / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=1)))
+    _write_atomic(root / MANIFEST_NAME, lambda p: p.write_text(json.dumps(manifest, indent=1)))
     print(f"declared {song.name} as {root}'s held-out song ({len(mono) / sample_rate:.1f} s): audio/unseen.wav")
     return 0
 
@@ -127,7 +126,7 @@ def declare_unseen(root: Path, song: Path, description: str | None) -> int:
 def _read_or_new_manifest(root: Path) -> dict:
     from export.dataset import _read_manifest
 
-    if (root / "manifest.json").is_file():
+    if (root / MANIFEST_NAME).is_file():
         return _read_manifest(root)
     if root.exists() and not root.is_dir():
         raise UsageError(f"{root}: exists and is not a folder")
@@ -208,7 +207,7 @@ def add_recording(args: argparse.Namespace) -> int:
     manifest = _read_or_new_manifest(root)
     existing = [r for r in manifest["recordings"] if str(r["id"]) == rec_id]
     if existing and not args.replace:
-        raise UsageError(f"{root / 'manifest.json'}: recording {rec_id!r} exists; pass --replace or another --id")
+        raise UsageError(f"{root / MANIFEST_NAME}: recording {rec_id!r} exists; pass --replace or another --id")
 
     # Read and check everything first: nothing is written for a file that is unusable.
     motion, info = load_motion_info(motion_path, fps=FPS, mapping=args.mapping, layout=args.layout,
@@ -216,7 +215,7 @@ def add_recording(args: argparse.Namespace) -> int:
     audio, sample_rate = load_audio(args.audio)
     song = aligned_audio(audio, sample_rate, args.offset, len(motion), str(args.audio))
 
-    entry = {"id": rec_id, "motion": f"motion/{rec_id}.npy", "audio": f"audio/{rec_id}.wav",
+    entry = {"id": rec_id, "motion": f"{MOTION_DIR}/{rec_id}.npy", "audio": f"{AUDIO_DIR}/{rec_id}.wav",
              "dancer": args.dancer, "stimulus": args.stimulus or Path(args.audio).stem,
              "split": args.split or "train", "split_auto": args.split is None,
              "source": {"motion": motion_path.name, "audio": Path(args.audio).name, "format": info["format"],
@@ -227,13 +226,13 @@ def add_recording(args: argparse.Namespace) -> int:
     auto_splits(recordings)
     manifest["recordings"] = recordings
 
-    (root / "motion").mkdir(parents=True, exist_ok=True)
-    (root / "audio").mkdir(exist_ok=True)
+    (root / MOTION_DIR).mkdir(parents=True, exist_ok=True)
+    (root / AUDIO_DIR).mkdir(exist_ok=True)
     _write_atomic(root / entry["motion"], lambda p: _save_npy(p, motion.astype(np.float32)))
     _write_atomic(root / entry["audio"], lambda p: write_wav(p, song, sample_rate))
-    _write_atomic(root / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=1)))
+    _write_atomic(root / MANIFEST_NAME, lambda p: p.write_text(json.dumps(manifest, indent=1)))
 
-    counts = {s: sum(r["split"] == s for r in recordings) for s in ("train", "val", "test")}
+    counts = {s: sum(r["split"] == s for r in recordings) for s in SPLITS}
     joints_from = (f"layout {info['layout']}" if info["layout"] else f"mapping {args.mapping}" if args.mapping
                    else "by name" if info["mapping"] else "as stored")
     print(f"added {rec_id}: {len(motion)} frames ({len(motion) / FPS:.1f} s), height {info['height_m']:.2f} m, "
@@ -296,7 +295,7 @@ def _recording_report(root: Path, rec: dict, raw_cache: dict) -> tuple[dict, lis
 
 def split_problems(recordings: list[dict]) -> list[str]:
     n = len(recordings)
-    counts = {s: sum(r["split"] == s for r in recordings) for s in ("train", "val", "test")}
+    counts = {s: sum(r["split"] == s for r in recordings) for s in SPLITS}
     problems = []
     if counts["train"] == 0:
         problems.append("no recording in split 'train'")
@@ -316,7 +315,7 @@ def check_folder(root: Path) -> int:
     manifest = _read_manifest(root)
     problems = []
     if list(manifest["joints"]) != list(JOINTS):
-        problems.append(f"{root / 'manifest.json'}: 'joints' are not the contract's 22 names in order")
+        problems.append(f"{root / MANIFEST_NAME}: 'joints' are not the contract's 22 names in order")
     rows, raw_cache = [], {}
     for rec in manifest["recordings"]:
         row, found = _recording_report(root, rec, raw_cache)
@@ -324,7 +323,7 @@ def check_folder(root: Path) -> int:
         problems += found
     problems += split_problems(manifest["recordings"])
     print(f"{root}: {len(rows)} recordings, "
-          + ", ".join(f"{sum(r['split'] == s for r in rows)} {s}" for s in ("train", "val", "test")))
+          + ", ".join(f"{sum(r['split'] == s for r in rows)} {s}" for s in SPLITS))
     print(f"{'id':<24} {'split':<5} {'frames':>7} {'seconds':>8} {'height_m':>8} {'bone_spread':>11}  "
           f"features min..max ({', '.join(FEATURE_NAMES)})")
     for r in rows:

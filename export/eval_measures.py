@@ -3,7 +3,7 @@
 Motion is (T, 22, 3) float metres at `FPS` frames per second, joints in the contract order
 (docs/contract.md). Poses for the likelihoods are (T, 66) in the model's normalised units
 (engine/normalise.py). Nothing here touches onnxruntime or the file system, so each measure is
-tested on motion built by hand (tests/test_eval_measures.py).
+tested on motion built by hand (tests/export/test_eval_measures.py).
 
 Definitions and where they come from:
 
@@ -28,9 +28,9 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import argrelextrema
 
+from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
 from engine.normalise import range_margin_m
 
-FPS = 30  # frames per second of all motion here
 HEAD = (0,)  # joint indices, contract order
 HANDS = (5, 9)
 FEET = (15, 20)
@@ -54,9 +54,9 @@ COLLAPSED_MAX_FRACTION = 0.01  # a stable run breaks the body-plausibility rule 
 
 def _motion(motion: np.ndarray) -> np.ndarray:
     arr = np.asarray(motion, dtype=np.float64)
-    if arr.ndim == 2 and arr.shape[1] == 66:
-        arr = arr.reshape(len(arr), 22, 3)
-    if arr.ndim != 3 or arr.shape[1:] != (22, 3):
+    if arr.ndim == 2 and arr.shape[1] == POSE_DIM:
+        arr = arr.reshape(len(arr), *JOINT_SHAPE)
+    if arr.ndim != 3 or arr.shape[1:] != JOINT_SHAPE:
         raise ValueError(f"motion must be (T, 22, 3), got {arr.shape}")
     return arr
 
@@ -277,12 +277,6 @@ def gaussian_nll(errors: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.nd
     return 0.5 * (z**2).sum(axis=1) + np.log(std).sum() + 0.5 * z.shape[1] * LOG_2PI
 
 
-def mean_joint_error_m(pred_m: np.ndarray, true_m: np.ndarray) -> float:
-    """Mean Euclidean error (metres) per joint between (N, 66) predictions and truths."""
-    d = np.asarray(pred_m, np.float64).reshape(-1, 22, 3) - np.asarray(true_m, np.float64).reshape(-1, 22, 3)
-    return float(np.linalg.norm(d, axis=-1).mean())
-
-
 # --- free-running stability ----------------------------------------------------------------------
 
 def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, reference_speed_mps: float,
@@ -299,7 +293,7 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
     stable: finite, in range >= 99 % of frames, collapsed <= COLLAPSED_MAX_FRACTION, never frozen or exploded.
     """
     m = _motion(motion)
-    flat = m.reshape(len(m), 66)
+    flat = m.reshape(len(m), POSE_DIM)
     finite = bool(np.isfinite(flat).all())
     lo, hi = np.asarray(pose_min, np.float64), np.asarray(pose_max, np.float64)
     margin = range_margin_m(lo, hi)

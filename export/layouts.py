@@ -19,7 +19,8 @@ forearm (the MoCap Toolbox's hand point is the middle of the hand).
 from __future__ import annotations
 
 from engine.errors import UsageError
-from engine.skeleton import JOINTS, QUALISYS_NAMES
+from engine.contract import JOINTS
+from engine.skeleton import QUALISYS_NAMES
 
 HAND_EXTRAPOLATION = 0.35  # hand centre beyond the wrist, as a fraction of the forearm
 TOE_EXTRAPOLATION = 0.7  # toe tip beyond the ball of the foot, as a fraction of ankle -> ball

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.skeleton import FOOT_JOINTS, INDEX, N_JOINTS, ROOT
+from engine.contract import FPS, N_JOINTS
+from engine.features import VALID_FROM_J  # the first frame whose 5 s feature window lies after t = 0
+from engine.skeleton import FOOT_JOINTS, INDEX, ROOT
 
 SMOOTH_S = 1.0  # seconds: moving-mean window of a measure before correlating
 FLUX_EPS = 1e-4  # log10 floor for flux features (docs/features.md §5)
-VALID_FROM_FRAME = 152  # first frame whose 5 s feature window lies after t = 0 (docs/features.md §3.3)
 FEATURE_INDEX = {"pulse_clarity": 0, "flux_low": 1, "flux_high": 2}
 
 MEASURE_JOINTS: dict[str, tuple[str, ...]] = {
@@ -43,7 +44,7 @@ def _speed(motion: np.ndarray, fps: float) -> np.ndarray:
     return np.linalg.norm(np.gradient(motion, axis=0), axis=-1) * fps
 
 
-def smooth(x: np.ndarray, fps: float = 30.0, window_s: float = SMOOTH_S) -> np.ndarray:
+def smooth(x: np.ndarray, fps: float = FPS, window_s: float = SMOOTH_S) -> np.ndarray:
     """Centred moving mean over window_s (edges use the shorter window). (T,) -> (T,)."""
     x = np.asarray(x, dtype=np.float64)
     w = max(1, int(round(window_s * fps)))
@@ -55,17 +56,17 @@ def smooth(x: np.ndarray, fps: float = 30.0, window_s: float = SMOOTH_S) -> np.n
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def hand_speed(motion: np.ndarray, fps: float = 30.0) -> np.ndarray:
+def hand_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) mean speed of both hands, m/s."""
     return _speed(motion[:, [INDEX["l_hand"], INDEX["r_hand"]]], fps).mean(axis=1)
 
 
-def head_speed(motion: np.ndarray, fps: float = 30.0) -> np.ndarray:
+def head_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) head speed, m/s."""
     return _speed(motion[:, [INDEX["head"]]], fps)[:, 0]
 
 
-def body_speed(motion: np.ndarray, fps: float = 30.0) -> np.ndarray:
+def body_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) mean speed over the 22 joints, m/s."""
     return _speed(motion[:, :N_JOINTS], fps).mean(axis=1)
 
@@ -76,7 +77,7 @@ def root_height(motion: np.ndarray) -> np.ndarray:
     return motion[:, ROOT, 2] - motion[:, list(FOOT_JOINTS), 2].min(axis=1)
 
 
-def root_bounce(motion: np.ndarray, fps: float = 30.0) -> np.ndarray:
+def root_bounce(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) |d root_height / dt|, m/s."""
     h = root_height(motion)
     return np.abs(np.gradient(h)) * fps if len(h) > 1 else np.zeros_like(h)
@@ -99,8 +100,8 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sum(a * b) / den) if den > 0 else 0.0
 
 
-def coupling_r(motion: np.ndarray, features: np.ndarray, measure: str, feature: str, fps: float = 30.0,
-               lag_s: float = 0.0, valid_from: int = VALID_FROM_FRAME) -> float:
+def coupling_r(motion: np.ndarray, features: np.ndarray, measure: str, feature: str, fps: float = FPS,
+               lag_s: float = 0.0, valid_from: int = VALID_FROM_J) -> float:
     """Pearson r between a smoothed measure and a feature `lag_s` earlier, over frames >= valid_from.
 
     motion (T, 22, 3) metres; features (T, 3) raw, aligned to the motion frames.

@@ -9,7 +9,7 @@ parameters of a K-component diagonal Gaussian mixture (the paper: K = 3) over th
 
 `forward` runs whole sequences (training); `step` runs one frame with an explicit state (the ONNX
 export and the live engine). Both use the same `nn.LSTM` modules, so a T-step forward equals T
-calls of `step` (tests/test_model.py checks this).
+calls of `step` (tests/export/test_model.py checks this).
 
 Sigma is `ELU(x) + 1 + sigma_min`, as in keras-mdn-layer (the paper's implementation), so the
 trained distributions match the paper's form. For x < 0 this is exp(x) + sigma_min: log sigma is
@@ -45,16 +45,17 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-N_POSE = 66  # 22 joints x 3 coordinates
-N_FEATURES = 3  # pulse_clarity, flux_low, flux_high
+from engine.contract import FEATURE_NAMES, POSE_DIM
+
+N_FEATURES = len(FEATURE_NAMES)  # the default input: pulse_clarity, flux_low, flux_high
 
 
 @dataclass
 class MDRNNConfig:
     """Shape of the network. Defaults are the paper's model (about 8.5 M parameters)."""
 
-    n_inputs: int = N_POSE + N_FEATURES
-    n_outputs: int = N_POSE
+    n_inputs: int = POSE_DIM + N_FEATURES
+    n_outputs: int = POSE_DIM
     hidden: tuple[int, ...] = (1024, 512, 256)
     mixtures: int = 3
     sigma_min: float = 1e-4  # normalised pose units: floor on every component's std

@@ -95,7 +95,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
                   f"{_fmt(r.get('val_gen_speed_ratio'), 2)} | {_fmt(r.get('seconds'), 0)} |" for r in rows]
         lines += ["", "A shuffled-audio NLL equal to the val NLL means the model's next-pose prediction does not "
                       "use the audio (docs/audio-matters.md). The free-run columns are the closed-loop check "
-                      "(export/train.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
+                      "(export/closed_loop.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
                       "the fraction of frames within the engine's divergence margin and its speed over the "
                       "recording's."]
     lines += [

@@ -36,10 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import (BATCH_AXIS, BEAT_FEATURE_NAMES, FEATURE_NAMES, FORMAT_VERSION, FPS, JOINT_SHAPE, JOINTS,
+                             METADATA_KEY, POSE_DIM, SAMPLE_RATE, graph_names)
 from engine.errors import UsageError
-from engine.normalise import FEATURE_NAMES, fit_feature_norm
+from engine.normalise import fit_feature_norm
 
-FORMAT_VERSION = 1
 DEFAULT_OPSET = 17
 MIN_OPSET = 17
 PARITY_STEPS = 300  # frames: 10 s at 30 Hz, long enough for state error to build up if it will
@@ -54,9 +55,6 @@ INT8_SPEED_REL_MAX = 0.10  # relative difference in mean joint speed, int8 vs fp
 MOTION_CHECK_STEPS = 300  # frames of free-running sampled motion for the int8 speed check
 MOTION_CHECK_SEED = 1234
 PRIME_FRAMES = 300  # frames of the random checkpoint's prime (10 s)
-FPS = 30
-SAMPLE_RATE = 44_100
-POSE_DIM = 66
 
 
 class ExportCheckError(RuntimeError):
@@ -75,12 +73,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     path = Path(path)
     if not path.is_file():
         raise UsageError(f"{path}: no such checkpoint file")
-    try:
-        try:
-            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:  # noqa: BLE001 - our own train.py may store non-tensor objects; the file is local
-            checkpoint = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001
+    try:  # train.py stores tensors, dicts, lists and numbers only: no pickled objects to trust
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises several types for a file that is not a checkpoint
         raise UsageError(f"{path}: not a readable PyTorch checkpoint ({str(exc).splitlines()[0][:160]})") from None
     if not isinstance(checkpoint, dict):
         raise UsageError(f"{path}: checkpoint must be a dict, got {type(checkpoint).__name__}")
@@ -107,12 +102,6 @@ def build_model(checkpoint: dict):
     return model.float().eval()
 
 
-def _joint_names() -> list[str]:
-    from engine.skeleton import JOINTS
-
-    return list(JOINTS)
-
-
 def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, ...] | None = None,
                       mixtures: int | None = None, residual: bool = False, beat: bool = False) -> dict:
     """A checkpoint dict of the train.py form with random weights, for tests and benchmarks.
@@ -136,7 +125,7 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
         cfg = dataclasses.replace(cfg, hidden=tuple(hidden))
     if mixtures is not None:
         cfg = dataclasses.replace(cfg, mixtures=int(mixtures))
-    names = list(FEATURE_NAMES) + (["beat_sin", "beat_cos"] if beat else [])
+    names = list(FEATURE_NAMES) + (list(BEAT_FEATURE_NAMES) if beat else [])
     cfg = dataclasses.replace(cfg, n_inputs=POSE_DIM + len(names))
     torch.manual_seed(seed)
     model = MDRNN(cfg)
@@ -146,7 +135,7 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
     margin = np.full(POSE_DIM, 0.4)
     margin[3 * INDEX["root"]:3 * INDEX["root"] + 3] = 0.0  # the root never leaves the origin
     t = np.arange(PRIME_FRAMES) / FPS
-    sway = np.zeros((PRIME_FRAMES, 22, 3))
+    sway = np.zeros((PRIME_FRAMES, *JOINT_SHAPE))
     height = REST_POSE_M[:, 2] - REST_POSE_M[:, 2].min()  # sway grows with height above the feet
     sway[:, :, 0] = 0.06 * np.sin(2 * np.pi * 0.5 * t)[:, None] * (height / height.max())[None, :]
     sway[:, :, 2] = 0.01 * np.sin(2 * np.pi * 1.0 * t)[:, None]
@@ -176,12 +165,6 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
 # ----- graph ----------------------------------------------------------------------------------
 
 
-def graph_names(n_layers: int) -> tuple[list[str], list[str]]:
-    """(input names, output names) of the contract's graph for n_layers LSTM layers."""
-    states = [f"{kind}{layer}" for layer in range(n_layers) for kind in ("h", "c")]
-    return ["frame", *states], ["pi_logits", "mu", "sigma", *[f"{s}_out" for s in states]]
-
-
 def _step_module(model):
     """Wrap MDRNN.step as forward(frame, h0, c0, h1, c1, ...) -> (pi, mu, sigma, h0', c0', ...)."""
     from torch import nn
@@ -209,7 +192,7 @@ def export_graph(model, path: str | os.PathLike, opset: int = DEFAULT_OPSET) -> 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation and LSTM batch-size notices
         torch.onnx.export(_step_module(model), example, str(path), input_names=inputs, output_names=outputs,
-                          dynamic_axes={name: {0: "batch"} for name in inputs + outputs},
+                          dynamic_axes={name: {0: BATCH_AXIS} for name in inputs + outputs},
                           opset_version=int(opset), dynamo=False, do_constant_folding=True)
 
 
@@ -220,7 +203,7 @@ def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
     meta = {
         "format_version": FORMAT_VERSION,
         "fps": int(checkpoint.get("fps", FPS)),
-        "joints": _joint_names(),
+        "joints": list(JOINTS),
         "features": features,
         "feature_norm": checkpoint["feature_norm"],
         "pose_min": [float(v) for v in checkpoint["pose_min"]],
@@ -256,11 +239,11 @@ def write_metadata(path: str | os.PathLike, meta: dict) -> None:
     import onnx
 
     proto = onnx.load(str(path))
-    kept = [p for p in proto.metadata_props if p.key != "dancer"]
+    kept = [p for p in proto.metadata_props if p.key != METADATA_KEY]
     del proto.metadata_props[:]
     proto.metadata_props.extend(kept)
     entry = proto.metadata_props.add()
-    entry.key, entry.value = "dancer", json.dumps(meta, allow_nan=False)
+    entry.key, entry.value = METADATA_KEY, json.dumps(meta, allow_nan=False)
     onnx.save(proto, str(path))
 
 
@@ -389,7 +372,7 @@ def mean_joint_speed(path: str | os.PathLike, checkpoint: dict, steps: int = MOT
         units[t] = pose[0]
         frame[0, :POSE_DIM] = pose[0]
         frame[0, POSE_DIM:] = frames[t, 0, POSE_DIM:]
-    metres = runner.decode(units).reshape(steps, 22, 3)
+    metres = runner.decode(units).reshape(steps, *JOINT_SHAPE)
     fps = float(checkpoint.get("fps", FPS))
     return float(np.linalg.norm(np.diff(metres, axis=0), axis=-1).mean() * fps)
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.contract import METADATA_KEY, OUTPUTS_HEAD
 from engine.errors import UsageError
 
 ONNX_TO_TORCH_GATES = (0, 2, 3, 1)  # ONNX blocks i, o, f, c -> torch's i, f, g(c), o
@@ -41,7 +42,7 @@ def checkpoint_from_onnx(path) -> dict:
     path = Path(path)
     try:
         graph_model = onnx.load(str(path))
-        meta = json.loads(next(p.value for p in graph_model.metadata_props if p.key == "dancer"))
+        meta = json.loads(next(p.value for p in graph_model.metadata_props if p.key == METADATA_KEY))
     except StopIteration:
         raise UsageError(f"--init: {path} has no dancer metadata (not exported by dancer export)") from None
     except Exception as exc:  # onnx raises DecodeError and friends for a file that is not a model
@@ -87,7 +88,7 @@ def checkpoint_from_onnx(path) -> dict:
             raise UsageError(f"--init: {path}'s weights do not fit preset {preset} "
                              f"({str(exc).splitlines()[0][:120]})") from None
         got = torch_rollout(model.eval(), frames)
-        worst = max(float(np.abs(ref[k] - got[k]).max()) for k in ("pi_logits", "mu", "sigma"))
+        worst = max(float(np.abs(ref[k] - got[k]).max()) for k in OUTPUTS_HEAD)
         if worst < CHECK_TOL:
             cfg = candidate
             break

@@ -43,11 +43,11 @@ from scipy import signal
 from tqdm import tqdm
 
 from engine import music
+from engine.contract import AUDIO_DIR, FPS, JOINTS, MANIFEST_NAME, MOTION_DIR, N_JOINTS, SAMPLE_RATE, SPLITS
 from engine.errors import UsageError
-from engine.skeleton import FK_ORDER, FOOT_JOINTS, JOINTS, N_JOINTS, PARENTS, bone_offsets
+from engine.skeleton import FK_ORDER, FOOT_JOINTS, PARENTS, bone_offsets
 from export import measures
 
-FPS = 30  # motion frames per second
 DATASET_VERSION = "synth-v1"
 SOFTMIN_M = 0.004  # metres: soft-min temperature of the floor contact (feet at most ~7 mm above z = 0)
 PC_RANGE = (0.15, 0.80)  # pulse clarity mapped to 0..1 between these (noise ~0.15, clear beat ~0.8-0.9)
@@ -76,7 +76,7 @@ def stimulus_features(audio: np.ndarray, n_frames: int) -> np.ndarray:
     """(N,) 44.1 kHz audio -> (n_frames, 3) raw features aligned to motion frames (engine.features)."""
     from engine import features
 
-    return features.align_to_frames(features.extract(audio, music.SAMPLE_RATE), n_frames)
+    return features.align_to_frames(features.extract(audio, SAMPLE_RATE), n_frames)
 
 
 def drive_ranges() -> dict[str, tuple[float, float]]:
@@ -274,7 +274,7 @@ def _splits(ids: list[tuple[str, str]], rng: np.random.Generator) -> dict[str, s
 
 def _write_wav(path: Path, audio: np.ndarray) -> np.ndarray:
     """Write 16-bit 44.1 kHz; return the audio as read back (what dataset loaders will see)."""
-    sf.write(str(path), audio, music.SAMPLE_RATE, subtype="PCM_16")
+    sf.write(str(path), audio, SAMPLE_RATE, subtype="PCM_16")
     back, _ = sf.read(str(path), dtype="float64", always_2d=False)
     return back
 
@@ -290,8 +290,8 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
     if dancers < 1 or takes < 1 or not seconds >= 1.0:
         raise UsageError(f"need dancers >= 1, takes >= 1 and seconds >= 1, got {dancers}, {takes}, {seconds}")
     try:
-        (out / "motion").mkdir(parents=True, exist_ok=True)
-        (out / "audio").mkdir(parents=True, exist_ok=True)
+        (out / MOTION_DIR).mkdir(parents=True, exist_ok=True)
+        (out / AUDIO_DIR).mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
         probe.write_bytes(b"")
         probe.unlink()
@@ -301,7 +301,7 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
     n_frames = int(round(seconds * FPS))
     audio_feats: dict[str, np.ndarray] = {}
     for name in tqdm(list(music.STIMULI), desc="music + features", disable=not progress, leave=False):
-        audio = _write_wav(out / "audio" / f"{name}.wav", music.make_stimulus(name, seconds, seed))
+        audio = _write_wav(out / AUDIO_DIR / f"{name}.wav", music.make_stimulus(name, seconds, seed))
         if name in stimuli:
             audio_feats[name] = stimulus_features(audio, n_frames)
     ranges = drive_ranges()
@@ -313,13 +313,13 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
     for (d, s, k), (rid, _) in tqdm(list(zip(jobs, ids)), desc="dancing", disable=not progress):
         rng = np.random.default_rng([seed, d, k, sum(map(ord, s))])
         _, motion = dance(audio_feats[s], music.STIMULI[s]["tempo_bpm"], dancer_style(d, seed), ranges, rng)
-        np.save(out / "motion" / f"{rid}.npy", motion.astype(np.float32))
+        np.save(out / MOTION_DIR / f"{rid}.npy", motion.astype(np.float32))
         rs = {}
         for i, c in enumerate(COUPLINGS):
             r = measures.coupling_r(motion, audio_feats[s], c["measure"], c["feature"], FPS, lag_s=COUPLING_LAG_S)
             rs[f"{c['measure']}~{c['feature']}"] = round(r, 4)
             per_coupling[i].append(r)
-        recordings.append({"id": rid, "motion": f"motion/{rid}.npy", "audio": f"audio/{s}.wav",
+        recordings.append({"id": rid, "motion": f"{MOTION_DIR}/{rid}.npy", "audio": f"{AUDIO_DIR}/{s}.wav",
                            "dancer": f"d{d}", "stimulus": s, "take": k, "split": split[rid],
                            "frames": n_frames, "coupling_r": rs})
 
@@ -336,21 +336,21 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
         })
     manifest = {
         "id": f"{DATASET_VERSION}-seed{seed}-{dancers}x{len(stimuli)}x{takes}-{seconds:g}s",
-        "seed": seed, "fps": FPS, "joints": list(JOINTS), "sample_rate": music.SAMPLE_RATE,
+        "seed": seed, "fps": FPS, "joints": list(JOINTS), "sample_rate": SAMPLE_RATE,
         "seconds": seconds, "generator": "export/synth.py",
         "recordings": recordings,
-        "splits": {k: sum(1 for r in recordings if r["split"] == k) for k in ("train", "val", "test")},
+        "splits": {k: sum(1 for r in recordings if r["split"] == k) for k in SPLITS},
         "couplings": couplings,
         "beat_locking": {"feature": "pulse_clarity", "pull_rad_s": BEAT_PULL_RAD_S,
                          "description": "step phase pulled to the beat with strength pull_rad_s * body drive; "
                                         "bounce deepest (root_height minimum) on the beat when locked"},
         "drive_ranges": {k: list(v) for k, v in ranges.items()},
-        "stimuli": {name: {"audio": f"audio/{name}.wav", "description": spec["description"],
+        "stimuli": {name: {"audio": f"{AUDIO_DIR}/{name}.wav", "description": spec["description"],
                            "tempo_bpm": spec["tempo_bpm"], "key": spec["key"], "beat": spec["beat"],
                            "in_training": name in stimuli}
                     for name, spec in music.STIMULI.items()},
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1))
     return out
 
 
@@ -365,7 +365,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = write_dataset(args.out, seed=args.seed, seconds=args.seconds, dancers=args.dancers, takes=args.takes)
-    manifest = json.loads((out / "manifest.json").read_text())
+    manifest = json.loads((out / MANIFEST_NAME).read_text())
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"wrote {len(manifest['recordings'])} recordings to {out} ({size / 1e6:.1f} MB, "
           f"{time.perf_counter() - t0:.1f} s); splits {manifest['splits']}")

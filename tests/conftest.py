@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import pytest
 
 # A timing-marked test measures this machine's wall clock; a shared machine can stall for 100 ms
@@ -25,14 +28,17 @@ def random_checkpoint_dict():
     return random_checkpoint("small", seed=0)
 
 
-@pytest.fixture(scope="session")
-def random_model_path(tmp_path_factory, random_checkpoint_dict):
-    """Path of a small random-weight fp32 ONNX model (hidden 256/128/64, K 3) with metadata and a prime,
-    written by `export.onnx.export_checkpoint` (so it passed checker and the 300-step parity check)."""
-    from export.onnx import export_checkpoint
+COMMITTED_MODEL = Path(__file__).resolve().parent / "data" / "random_small.onnx"
 
+
+@pytest.fixture(scope="session")
+def random_model_path(tmp_path_factory):
+    """Path of a small random-weight fp32 ONNX model (hidden 256/128/64, K 3) with metadata and a prime:
+    a copy of the committed tests/data/random_small.onnx, so engine tests need no torch. It is what
+    `export.onnx.export_checkpoint(random_checkpoint("small", seed=0), PATH)` writes (checked by
+    tests/export/test_onnx_export.py; tests/README.md says how to rebuild it)."""
     path = tmp_path_factory.mktemp("models") / "random_small.onnx"
-    export_checkpoint(random_checkpoint_dict, path)
+    shutil.copyfile(COMMITTED_MODEL, path)
     return path
 
 

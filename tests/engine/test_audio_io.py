@@ -10,8 +10,9 @@ import pytest
 
 from engine.audio_io import load_audio, write_wav
 from engine.errors import UsageError
+from project_files import ROOT
 
-DANCER = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".venv", "bin", "dancer")
+DANCER = str(ROOT / ".venv" / "bin" / "dancer")
 
 
 def test_wav_round_trip_keeps_shape_rate_and_values(tmp_path):

@@ -2,15 +2,14 @@
 
 import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from engine import render
 from engine.skeleton import REST_POSE_M
+from project_files import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 DANCER = ROOT / ".venv" / "bin" / "dancer"
 ENV = {**os.environ, "NUMBA_CACHE_DIR": str(ROOT / ".numba_cache")}
 

@@ -1,4 +1,4 @@
-"""Soak: the engine built by `dancer run` (build_engine: noise source, control port, real UDP
+"""Soak: the engine built by `dancer run` (engine.run.engine_from_options: noise source, control port, real UDP
 sender, recorder) run by Engine.run for a long stretch of frames on an accelerated clock (no
 sleeping: frame k is at clock time k/30 but comes as fast as the CPU allows).
 
@@ -62,7 +62,8 @@ def _opts(model_path, **extra):
 
 
 def test_accelerated_soak_no_growth_no_nan_still_dancing(random_model_path, tmp_path):
-    from engine.run import Recorder, build_engine
+    from engine.recorder import Recorder
+    from engine.run import engine_from_options
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -80,8 +81,8 @@ def test_accelerated_soak_no_growth_no_nan_still_dancing(random_model_path, tmp_
 
     t = threading.Thread(target=drain, daemon=True)
     t.start()
-    engine = build_engine(_opts(random_model_path, osc_out=[f"127.0.0.1:{rx.getsockname()[1]}"]))
-    engine.recorder = Recorder(str(tmp_path / "soak.npy"))
+    engine = engine_from_options(_opts(random_model_path, osc_out=[f"127.0.0.1:{rx.getsockname()[1]}"]))
+    engine.set_recorder(Recorder(str(tmp_path / "soak.npy")))
     engine.clock = AcceleratedClock()
     engine.prewarmer = None
     engine.source.start()
@@ -132,10 +133,11 @@ REALTIME_S = float(os.environ.get("DANCER_SOAK_REALTIME_S") or 0)
 @pytest.mark.skipif(not REALTIME_S, reason="set DANCER_SOAK_REALTIME_S=600 to run")
 @pytest.mark.timeout(REALTIME_S + 300)  # its own length plus the suite's 300 s for set-up and checks
 def test_real_time_soak(random_model_path, tmp_path):
-    from engine.run import Recorder, build_engine
+    from engine.recorder import Recorder
+    from engine.run import engine_from_options
     seconds = REALTIME_S
-    engine = build_engine(_opts(random_model_path, osc_out=["127.0.0.1:9"]))
-    engine.recorder = Recorder(str(tmp_path / "rt.npy"))
+    engine = engine_from_options(_opts(random_model_path, osc_out=["127.0.0.1:9"]))
+    engine.set_recorder(Recorder(str(tmp_path / "rt.npy")))
     engine.source.start()
     rss = []  # (frame, RSS kB) at every status callback (every 0.5 s)
     t0 = time.perf_counter()

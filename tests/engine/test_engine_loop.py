@@ -11,9 +11,10 @@ from engine.clock import FrameClock
 from engine.generate import generate
 from engine.loop import FPS, Engine
 from engine.model import DancerModel
-from engine.run import NpyAppender
+from engine.recorder import NpyAppender
 from engine.sampler import MixtureSampler
 from engine.sources import ArraySource
+from project_files import ROOT
 
 SR = 44_100
 LOW_SIGMA_T = 1e-4  # the random model's sigma is ~1 in unit space; this keeps draws inside the range
@@ -105,10 +106,9 @@ def test_a_reset_glides_from_the_last_good_pose_on_the_skeleton(model):
 def test_the_shipped_model_free_runs_a_minute_and_keeps_dancing():
     """Regression: the old reset (state back, pose kept) re-diverged at once, about 1 400 resets a
     minute with the dancer frozen. Now: a handful of resets and the body keeps moving."""
-    from pathlib import Path
     from engine import features
     from engine.music import make_stimulus
-    path = Path(__file__).resolve().parents[1] / "models" / "default.onnx"
+    path = ROOT / "models" / "default.onnx"
     eng = Engine(DancerModel(str(path)), MixtureSampler(seed=0))
     song = make_stimulus("house_120", seconds=60, seed=0)
     poses = eng.run_offline(features.align_to_frames(features.extract(song, SR), 1800)).reshape(-1, 22, 3)

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
+from engine.contract import FPS
 from export import eval_measures as em
-
-FPS = em.FPS
 
 
 def sine_motion(seconds=4.0, amp_m=0.1, freq_hz=1.0, axis=0):

@@ -13,8 +13,12 @@ import numpy as np
 import pytest
 
 from engine.cli import main as cli_main
+from engine.contract import FPS
 from export import eval_measures as em
 from export import evaluate as ev
+from export.eval_conditions import condition_features
+from export.eval_report import true_r
+from export.eval_rollout import rollout_conditions
 
 SECONDS = 8.0  # > PRIME_S + SCORE_FROM_S, and long enough for 2 s kinetic windows
 
@@ -87,16 +91,16 @@ def test_batched_follow_nll_equals_one_recording_at_a_time(report_dir, tiny_synt
     report = json.loads((report_dir / "report.json").read_text())
     data = load_dataset(tiny_synth)
     test = data.split("test")
-    T = int(SECONDS * ev.FPS)
-    feats = ev.condition_features(data, test, T)
+    T = int(SECONDS * FPS)
+    feats = condition_features(data, test, T)
     model = DancerModel(random_model_path, batch=1)
-    start = int(ev.SCORE_FROM_S * ev.FPS)
+    start = int(ev.SCORE_FROM_S * FPS)
     for c in ("own", "noise"):
         per_rec = []
         for r, rec in enumerate(test):
             poses = rec.motion[:T].reshape(T, 66)
             model.reset(batch=1)
-            pi, mu, sigma = model.rollout(model.encode(poses, feats[c][r])[:, None])
+            pi, mu, sigma = model.step_frames(model.encode(poses, feats[c][r])[:, None])
             target = pose_to_unit(poses, model.pose_min, model.pose_max)
             nll = em.mixture_nll(pi[:-1, 0], mu[:-1, 0], sigma[:-1, 0], target[1:])  # step t predicts t + 1
             per_rec.append(nll[start - 1:].mean())
@@ -113,7 +117,7 @@ def test_deterministic_sampling_agrees_across_seeds_and_modes(random_model_path)
     T, P, S = 40, 10, 3
     poses = model.pose_min + rng.uniform(0.3, 0.7, (2, T, 66)) * (model.pose_max - model.pose_min)
     frames = model.encode(poses, rng.uniform(0.0, 0.02, (2, T, 3)))
-    run = ev.rollout(model, frames, np.repeat(frames[..., 66:], S, axis=0), np.repeat(frames[:, :P, :66], S, axis=0),
+    run = rollout_conditions(model, frames, np.repeat(frames[..., 66:], S, axis=0), np.repeat(frames[:, :P, :66], S, axis=0),
                      S, frames[..., :66], seed=5, temperature=1e-9, sigma_temperature=0.0, progress=False)
     follow = run["follow"].reshape(2, S, T, 66)
     gen = run["generate"].reshape(2, S, T, 66)
@@ -140,8 +144,8 @@ def test_generate_rows_follow_the_engines_reset_rule(random_model_path):
     gen_feats = model.encode(np.zeros((T, 66)), feats)[None, :, 66:]
     empty = np.zeros((0, T, 66 + 3), np.float32)
     unit_prime = model.encode(prime, feats[:1])[None, :, :66]
-    guarded = ev.rollout(model, empty, gen_feats, unit_prime, 1, None, 3, 1.0, 0.5, progress=False)
-    bare = ev.rollout(model, empty, gen_feats, unit_prime, 1, None, 3, 1.0, 0.5, progress=False, guard=False)
+    guarded = rollout_conditions(model, empty, gen_feats, unit_prime, 1, None, 3, 1.0, 0.5, progress=False)
+    bare = rollout_conditions(model, empty, gen_feats, unit_prime, 1, None, 3, 1.0, 0.5, progress=False, guard=False)
     # the same dancer in the engine: primed by the one pose (its draw is the rollout's frame 1),
     # then free running on the same features (frames 2..T-1)
     eng = Engine(model, MixtureSampler(seed=3), prime=(prime, feats[:1]), sigma_temperature=0.5)
@@ -197,7 +201,7 @@ def test_headline_table_is_the_generate_rows_read_against_the_recordings(report_
         for cp in report["couplings"]:
             key = f"r_{cp['measure']}~{cp['feature']}"
             r_gen = g[key]["mean"]
-            want = None if r_gen is None else r_gen / ev._true_r(cp)
+            want = None if r_gen is None else r_gen / true_r(cp)
             assert h["coupling_ratio"][key] == (pytest.approx(want) if want is not None else None)
     assert head["silence"]["coupling_ratio"]["r_hand_speed~flux_high"] is None  # no feature variance
     md = (report_dir / "report.md").read_text()

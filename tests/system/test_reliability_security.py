@@ -15,7 +15,8 @@ import time
 import numpy as np
 import pytest
 
-from engine.control import CONTROL_TABLE, DEFAULT_IN, ControlPort, parse_packet
+from engine.contract import DEFAULT_OSC_IN
+from engine.control import CONTROL_TABLE, ControlPort, parse_packet
 from engine.osc_out import encode_message
 from cli_helpers import DANCER, ENV, FrameReceiver, free_port, start_engine  # noqa: E402
 
@@ -27,7 +28,7 @@ FLOOD_S = float(os.environ.get("DANCER_FLOOD_S", 60.0))  # the issue's 60 s
 
 def test_control_port_is_loopback_by_default():
     from engine.run import DEFAULTS
-    assert DEFAULT_IN.startswith("127.0.0.1:") and DEFAULTS["osc_in"].startswith("127.0.0.1:")
+    assert DEFAULT_OSC_IN.startswith("127.0.0.1:") and DEFAULTS["osc_in"].startswith("127.0.0.1:")
     port = ControlPort("127.0.0.1:0")
     assert port.address[0] == "127.0.0.1"
     port.close()
@@ -59,7 +60,7 @@ def _prime_engine(model_path, tmp_path, n=3):
         base = (model.pose_min + model.pose_max) / 2
         np.save(folder / f"{i:02d}.npy", base + 0.05 * rng.standard_normal((20, 66)) + 0.1 * i)
     eng = Engine(model, MixtureSampler(seed=0), sigma_temperature=1e-4)
-    eng.primes = PrimeBank(eng, load_primes(str(folder)))
+    eng.set_primes(PrimeBank(eng, load_primes(str(folder))))
     return eng, folder
 
 
@@ -76,7 +77,7 @@ def test_prime_is_chosen_by_index_and_out_of_range_is_an_error(random_model_path
             assert port.poll(eng) == 1 and port.stats["errors"] == 0, port.stats
         np.testing.assert_allclose(eng.prime_poses, np.load(folder / "02.npy"))  # sorted name order
         assert eng.primes.current == 2 and own.shape != eng.prime_poses.shape
-        np.testing.assert_array_equal(eng.model.state[0], eng.primes.entries[2]["_snapshot"][0][0])
+        np.testing.assert_array_equal(eng.model.state[0], eng.primes.entries[2].snapshot[0][0])
         for args, needle in (([3], "out of range"), ([-1], "integer >= 0"), (["/etc/passwd"], "number")):
             tx.sendto(encode_message("/dancer/prime", args), port.address)
             time.sleep(0.02)

@@ -8,47 +8,15 @@ section (`docs/features.md §3.3`, `docs/contract.md, "Dataset folder"`) must be
 from __future__ import annotations
 
 import re
-import subprocess
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from project_files import ROOT, text_files
+
 # Written in two parts so that this file does not match itself.
 OUTSIDE = ("../" + "shared", "shared" + "/docs")
-TEXT_SUFFIXES = {".py", ".md", ".sh", ".toml", ".txt", ".html", ".in", ".cfg", ".pd", ".service", ".json", ".csv", ""}
-IGNORED_DIRS = {".git", ".venv", "build", "data", "runs", "__pycache__", ".numba_cache", ".pytest_cache",
-                ".benchmarks", "demo-out"}
 
 CITE = re.compile(r"docs/([A-Za-z0-9_.-]+\.md)")
 SECTION = re.compile(r"docs/([A-Za-z0-9_.-]+\.md),? §(\d+(?:\.\d+)?)")
 NAMED = re.compile(r"docs/([A-Za-z0-9_.-]+\.md),? \"([^\"]+)\"")
-
-
-def project_files() -> list[Path]:
-    """The files git tracks, plus new ones not ignored; every file under ROOT outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
-                             cwd=ROOT, capture_output=True, check=True, timeout=30).stdout
-        names = [n for n in out.decode().split("\0") if n]
-    except (OSError, subprocess.SubprocessError):
-        names = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
-                 if p.is_file() and not IGNORED_DIRS.intersection(p.relative_to(ROOT).parts)
-                 and not any(part.endswith(".egg-info") for part in p.relative_to(ROOT).parts)]
-    return [ROOT / n for n in names if (ROOT / n).is_file()]
-
-
-def text_files() -> dict[Path, str]:
-    texts = {}
-    for path in project_files():
-        if path.suffix not in TEXT_SUFFIXES:
-            continue
-        data = path.read_bytes()
-        if b"\0" in data:
-            continue
-        try:
-            texts[path] = data.decode("utf-8")
-        except UnicodeDecodeError:
-            continue
-    return texts
 
 
 def test_the_project_files_are_found():
@@ -88,3 +56,18 @@ def test_every_cited_section_exists():
                     missing.append(f"{path.relative_to(ROOT)}:{n}: docs/{name} \"{title}\"")
     assert checked >= 10  # the code cites sections (features.md §3.3, contract.md "Dataset folder", ...)
     assert not missing, "cited sections not found:\n" + "\n".join(missing)
+
+
+MAX_FUNCTION_LINES = 80  # a function longer than a screen is several ideas: name each step
+
+
+def test_no_function_is_longer_than_a_screen():
+    import ast
+    long = []
+    for path in sorted(p for d in ("engine", "export") for p in (ROOT / d).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno}: {node.name} ({lines} lines)")
+    assert not long, "split these into named steps:\n" + "\n".join(long)

@@ -11,14 +11,16 @@ import hashlib
 import os
 import re
 import shutil
+import socket
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from test_repository import ROOT, project_files
+from project_files import ROOT, project_files
 
 MODEL = ROOT / "models" / "default.onnx"
 PAGE = ROOT / "engine" / "web" / "index.html"
@@ -80,7 +82,7 @@ def test_an_installed_wheel_finds_its_model_outside_a_checkout(built, tmp_path):
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
                     "--target", str(site), str(wheel)], check=True, capture_output=True, timeout=120)
-    code = ("import engine, engine.run as r; print(engine.__file__); print(r.default_model_path())")
+    code = ("import engine, engine.model_files as r; print(engine.__file__); print(r.default_model_path())")
     env = dict(os.environ, PYTHONPATH=str(site))
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
                          timeout=60)
@@ -89,3 +91,32 @@ def test_an_installed_wheel_finds_its_model_outside_a_checkout(built, tmp_path):
     assert Path(engine_file).is_relative_to(site), engine_file  # the installed copy, not the checkout
     assert Path(model_path) == site / "engine" / "shipped" / "default.onnx"
     assert sha256(Path(model_path).read_bytes()) == sha256(MODEL.read_bytes())
+
+
+def test_dancer_demo_runs_from_an_installed_wheel_in_another_directory(built, tmp_path):
+    """An install (not a checkout): `dancer demo` from an unrelated folder dances with the model
+    inside the package and writes its pictures there."""
+    wheel, _ = built
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
+                    "--target", str(site), str(wheel)], check=True, capture_output=True, timeout=120)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(120)  # a fresh install compiles its numba kernels before the first frame (~10 s)
+    env = dict(os.environ, PYTHONPATH=str(site))
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "demo", "--seconds", "2", "--no-view",
+                                 "--osc-out", f"127.0.0.1:{sink.getsockname()[1]}"],
+                                cwd=elsewhere, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        first = sink.recv(65536)  # a frame bundle reached a real socket while it danced
+        out, err = proc.communicate(timeout=180)
+    finally:
+        sink.close()
+    assert proc.returncode == 0, err
+    assert first.startswith(b"#bundle\x00")
+    motion = np.load(elsewhere / "demo-out" / "motion.npy")
+    assert motion.ndim == 3 and len(motion) >= 50 and np.isfinite(motion).all()
+    assert (elsewhere / "demo-out" / "dance.gif").stat().st_size > 0
+    assert "wrote demo-out/trajectories.png" in out and "examples" not in out  # the wheel has no examples/

@@ -16,11 +16,9 @@ import sys
 import tokenize
 from pathlib import Path
 
-import pytest
-
 from engine import contract
+from project_files import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 CONTRACT = ROOT / "engine" / "contract.py"
 CONTRACT_NAMES = {"FPS", "FRAME_PERIOD_S", "SAMPLE_RATE", "HOP_SAMPLES", "JOINTS", "N_JOINTS", "POSE_DIM",
                   "FEATURE_NAMES", "BEAT_FEATURE_NAMES", "ALL_FEATURE_NAMES", "METADATA_KEY", "FORMAT_VERSION",
@@ -133,9 +131,18 @@ PRELUDE = ("import sys\n"
            "sys.meta_path.insert(0, _Block())\n")
 
 
-@pytest.mark.parametrize("module", sorted(f"engine.{p.stem}" for p in (ROOT / "engine").glob("*.py")
-                                          if p.stem != "__init__"))
-def test_every_engine_module_imports_without_torch(module):
-    run = subprocess.run([sys.executable, "-c", PRELUDE + f"import {module}"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stderr[-2000:]
+ENGINE_MODULES = sorted(f"engine.{p.stem}" for p in (ROOT / "engine").glob("*.py") if p.stem != "__init__")
+
+
+def test_every_engine_module_imports_without_torch():
+    """One child process with torch, onnx and export/ made unimportable imports every engine module."""
+    code = PRELUDE + (
+        "import importlib, traceback\n"
+        f"for name in {ENGINE_MODULES!r}:\n"
+        "    try:\n"
+        "        importlib.import_module(name)\n"
+        "    except Exception as exc:\n"
+        "        print(f'{name}: {type(exc).__name__}: {exc}')\n")
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and not run.stdout.strip(), run.stdout + run.stderr[-2000:]
+    assert len(ENGINE_MODULES) > 20

@@ -15,7 +15,7 @@ import pytest
 from pythonosc.osc_bundle import OscBundle
 
 from engine.loop import RESET_BLEND_FRAMES, Engine, prime_offsets
-from engine.normalise import MIN_SPAN_M, range_margin_m
+from engine.normalise import range_margin_m
 from engine.model import DancerModel
 from engine.sampler import MixtureSampler
 from engine.skeleton import JOINTS, project_to_bones
@@ -41,29 +41,30 @@ def _single_dancer_run(path, dancer: int, dancers: int, seed: int = 0,
     poses, feats = model.prime_poses, model.prime_features
     n = len(poses)
     offset = prime_offsets(n, dancers)[dancer]
-    margin = range_margin_m(model.pose_min, model.pose_max) / np.maximum(model.pose_max - model.pose_min, MIN_SPAN_M)
+    margin_m = range_margin_m(model.pose_min, model.pose_max)
 
     def draw(pi, mu, sigma):
+        # the engine's frame: the draw decoded to metres once, bone-locked and checked there
         rows = dancer + 1
         units = sampler.sample(np.repeat(pi, rows, 0), np.repeat(mu, rows, 0), np.repeat(sigma, rows, 0), 1.0, sigma_t)
-        row = units[dancer:dancer + 1].copy()
+        row = model.decode(units[dancer:dancer + 1])
         if np.isfinite(row).all():
-            row = model.project(row)
+            row = project_to_bones(row.reshape(-1, 22, 3), model.bone_lengths).reshape(1, 66)
         good = (not sampler.last_bad[dancer] and np.isfinite(row).all()
-                and (row >= -margin).all() and (row <= 1 + margin).all())
+                and (row >= model.pose_min - margin_m).all() and (row <= model.pose_max + margin_m).all())
         return row, good
 
     for t in range(n):
         idx = (offset + t) % n
         out = model.step(model.encode(poses[idx][None], feats[idx][None]))
-    units, good = draw(*out)
-    pose = model.decode(units)[0] if good else poses[-1]
+    drawn, good = draw(*out)
+    pose = drawn[0] if good else poses[-1]
     snapshot, snapshot_pose = model.state, pose.copy()
     result, resets, emitted, glide_from, left = [], 0, pose, None, 0
     for _ in range(STEPS):
-        units, good = draw(*model.step(model.encode(pose[None], FEATS[None])))
+        drawn, good = draw(*model.step(model.encode(pose[None], FEATS[None])))
         if good:
-            pose = model.decode(units)[0]
+            pose = drawn[0]
         else:
             resets += 1
             model.state, pose = snapshot, snapshot_pose.copy()

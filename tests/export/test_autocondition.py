@@ -3,7 +3,7 @@
 The rollout is checked against a frame-by-frame reference built from `MDRNN.step`, and for what
 makes it auto-conditioning: at a GEN frame the true input pose is never read, while the audio
 features are. Training with it is checked through the real `dancer train` command on the tiny
-dataset (tests/tiny_dataset.py), as tests/test_train.py does.
+dataset (tests/tiny_dataset.py), as tests/export/test_train.py does.
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 import torch
 
-from export import train as train_mod
+from export import closed_loop
 from export.dataset import fit_norms, load_dataset
 from export.model import MDRNN, MDRNNConfig, mdn_nll
-from export.train import free_run, gen_frames_at, gen_hand_flux_r, mode_mean, parse_auto_condition, rollout
+from export.autocondition import autoconditioned_rollout, gen_frames_at, mode_mean, parse_auto_condition
+from export.closed_loop import free_run, gen_hand_flux_r
 from tiny_dataset import read_metrics as _metrics, train_run as _train, write_tiny_dataset
 
 GT, GEN = 3, 2  # a cycle of 5 frames: frames 3, 4, 8, 9, 13, ... are GEN frames
@@ -56,7 +57,7 @@ def _weights(out: Path) -> dict:
 def test_rollout_equals_a_frame_by_frame_reference():
     """GT stretches as whole-sequence LSTM calls give what one step per frame gives."""
     model, (x, noise) = _net(), _inputs()
-    pi, mu, sigma = rollout(model, x, GT, GEN, noise)
+    pi, mu, sigma = autoconditioned_rollout(model, x, GT, GEN, noise)
     state, prev, ref = model.zero_state(x.shape[0]), None, []
     for t in range(x.shape[1]):
         frame = x[:, t].clone()
@@ -74,30 +75,30 @@ def test_rollout_equals_a_frame_by_frame_reference():
 @torch.no_grad()
 def test_gen_frames_read_the_models_prediction_not_the_true_pose():
     model, (x, noise) = _net(), _inputs()
-    base = rollout(model, x, GT, GEN, noise)
+    base = autoconditioned_rollout(model, x, GT, GEN, noise)
     for t in (3, 4, 9):  # GEN frames: any true pose there is never read
         assert _is_gen(t)
         x2 = x.clone()
         x2[:, t, :66] += 0.5
-        for a, b in zip(base, rollout(model, x2, GT, GEN, noise)):
+        for a, b in zip(base, autoconditioned_rollout(model, x2, GT, GEN, noise)):
             assert torch.equal(a, b)
     for t in (2, 5):  # GT frames: the true pose is the input, so what follows changes
         assert not _is_gen(t)
         x2 = x.clone()
         x2[:, t, :66] += 0.5
-        changed = rollout(model, x2, GT, GEN, noise)[1]
+        changed = autoconditioned_rollout(model, x2, GT, GEN, noise)[1]
         assert torch.equal(changed[:, :t], base[1][:, :t])  # causal
         assert (changed[:, t] - base[1][:, t]).abs().max() > 1e-3
     x2 = x.clone()  # a GEN frame still hears the audio
     x2[:, 4, 66:] += 1.0
-    assert (rollout(model, x2, GT, GEN, noise)[1][:, 4] - base[1][:, 4]).abs().max() > 1e-3
+    assert (autoconditioned_rollout(model, x2, GT, GEN, noise)[1][:, 4] - base[1][:, 4]).abs().max() > 1e-3
 
 
 def test_gen_frame_poses_get_no_gradient_from_the_loss_but_gt_poses_do():
     model, (x, noise) = _net(), _inputs()
     x = x.requires_grad_(True)
     target = torch.rand(x.shape[0], x.shape[1], 66)
-    mdn_nll(*rollout(model, x, GT, GEN, noise), target).backward()
+    mdn_nll(*autoconditioned_rollout(model, x, GT, GEN, noise), target).backward()
     per_frame = x.grad[..., :66].abs().sum(dim=(0, 2))
     gen = torch.tensor([_is_gen(t) for t in range(x.shape[1])])
     assert torch.all(per_frame[gen] == 0)
@@ -109,7 +110,7 @@ def test_gen_frame_poses_get_no_gradient_from_the_loss_but_gt_poses_do():
 def test_gen_zero_is_the_plain_forward_bitwise():
     model, (x, noise) = _net(), _inputs()
     pi, mu, sigma, _ = model(x)
-    for a, b in zip((pi, mu, sigma), rollout(model, x, 5, 0, noise)):
+    for a, b in zip((pi, mu, sigma), autoconditioned_rollout(model, x, 5, 0, noise)):
         assert torch.equal(a, b)
 
 
@@ -195,8 +196,8 @@ def test_free_run_dances_on_its_own_samples_and_hears_the_audio(tiny):
 
 
 def test_training_writes_the_free_run_column_when_recordings_are_long_enough(tiny, tmp_path, monkeypatch):
-    monkeypatch.setattr(train_mod, "GEN_CHECK_PRIME_FRAMES", 10)
-    monkeypatch.setattr(train_mod, "GEN_CHECK_FRAMES", 40)
+    monkeypatch.setattr(closed_loop, "GEN_CHECK_PRIME_FRAMES", 10)
+    monkeypatch.setattr(closed_loop, "GEN_CHECK_FRAMES", 40)
     assert _train(tiny, tmp_path / "run", "--epochs", "1") == 0
     row = _metrics(tmp_path / "run")[0]
     for key in ("val_gen_hand_flux_r", "val_gen_hand_flux_r_shuffled_audio"):

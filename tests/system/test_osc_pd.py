@@ -6,14 +6,14 @@ import shutil
 import socket
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from engine.osc_out import FrameEncoder
+from project_files import ROOT
 
-PATCH = Path(__file__).resolve().parent.parent / "examples" / "receive.pd"
+PATCH = ROOT / "examples" / "receive.pd"
 
 
 @pytest.mark.peers

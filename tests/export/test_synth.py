@@ -3,7 +3,6 @@
 import json
 import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +11,9 @@ from engine import features
 from engine.audio_io import load_audio
 from engine.skeleton import FOOT_JOINTS, INDEX, JOINTS, bone_lengths
 from export import measures, synth
+from project_files import ROOT
 
-DANCER = Path(__file__).resolve().parents[1] / ".venv" / "bin" / "dancer"
+DANCER = ROOT / ".venv" / "bin" / "dancer"
 STIMULI = ["funk_100", "drone_ambient"]  # a clear beat and none
 
 
@@ -123,7 +123,7 @@ def test_takes_and_dancers_differ_and_seed_is_deterministic(dataset, tmp_path):
 def test_cli_refuses_an_unwritable_folder(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(__file__).resolve().parents[1] / ".numba_cache")}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(ROOT / ".numba_cache")}
     res = subprocess.run([str(DANCER), "synth-data", "--out", str(blocker / "ds")], capture_output=True, text=True,
                          env=env, timeout=120)
     assert res.returncode == 2 and "cannot write" in res.stderr and len(res.stderr.strip().splitlines()) == 1

@@ -1,5 +1,6 @@
-"""The closed-loop training options of export/train.py: drift noise, the GEN-frame loss, the
-closed-loop check, and the body range a checkpoint carries."""
+"""The closed-loop training options of `dancer train`: drift noise (export/pose_noise.py), the GEN-frame
+loss (export/autocondition.py), the closed-loop check (export/closed_loop.py), and the body range a
+checkpoint carries."""
 
 from __future__ import annotations
 
@@ -10,14 +11,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from export import train as tr  # noqa: E402
+from export import autocondition, closed_loop, pose_noise  # noqa: E402
 from export.model import mdn_nll_sum  # noqa: E402
 
 
 def test_drift_noise_is_an_ou_walk_with_the_asked_step_and_memory():
     torch.manual_seed(0)
     step = torch.tensor([0.01, 0.1])
-    d = tr.drift_noise((4000, 200), step, tau_frames=30.0)
+    d = pose_noise.drift_noise((4000, 200), step, tau_frames=30.0)
     a = math.exp(-1 / 30)
     stationary = step / math.sqrt(1 - a * a)
     # stationary from the first frame on, at the OU spread
@@ -31,9 +32,9 @@ def test_drift_noise_is_an_ou_walk_with_the_asked_step_and_memory():
 
 
 def test_gen_mask_marks_the_gen_stretches_of_the_cycle():
-    m = tr.gen_mask(12, 2, 3)
+    m = autocondition.gen_mask(12, 2, 3)
     assert m.tolist() == [False, False, True, True, True] * 2 + [False, False]
-    assert not tr.gen_mask(7, 5, 0).any()
+    assert not autocondition.gen_mask(7, 5, 0).any()
 
 
 def test_closed_loop_loss_is_nll_on_gt_frames_and_scaled_squared_error_on_gen_frames():
@@ -43,9 +44,9 @@ def test_closed_loop_loss_is_nll_on_gt_frames_and_scaled_squared_error_on_gen_fr
     mu = torch.randn(B, T, K, D)
     sigma = torch.rand(B, T, K, D) + 0.1
     y = torch.randn(B, T, D)
-    gen = tr.gen_mask(T, 2, 3)
+    gen = autocondition.gen_mask(T, 2, 3)
     scale = torch.tensor([0.5, 1.0, 2.0, 4.0])
-    loss, n = tr.closed_loop_loss(pi, mu, sigma, y, gen, scale)
+    loss, n = autocondition.closed_loop_loss(pi, mu, sigma, y, gen, scale)
     assert n == B * T
     nll, _ = mdn_nll_sum(pi[:, ~gen], mu[:, ~gen], sigma[:, ~gen], y[:, ~gen])
     mean = (torch.softmax(pi, -1).unsqueeze(-1) * mu).sum(-2)
@@ -53,7 +54,7 @@ def test_closed_loop_loss_is_nll_on_gt_frames_and_scaled_squared_error_on_gen_fr
     assert float(loss) == pytest.approx(float(nll + mse), rel=1e-5)
     # the spreads get no gradient from GEN frames: they are learned from true history only
     sigma.requires_grad_(True)
-    loss, _ = tr.closed_loop_loss(pi, mu, sigma, y, gen, scale)
+    loss, _ = autocondition.closed_loop_loss(pi, mu, sigma, y, gen, scale)
     loss.backward()
     assert float(sigma.grad[:, gen].abs().max()) == 0.0 and float(sigma.grad[:, ~gen].abs().max()) > 0.0
 
@@ -78,11 +79,11 @@ def test_training_with_the_recipe_options_writes_the_closed_loop_columns_and_a_b
 
 
 def test_select_score_prefers_a_dancer_that_stays_in_range_at_the_data_speed():
-    frozen = tr.select_score("free-run", -300.0, 1.0, 0.1)  # in range by barely moving
-    jitter = tr.select_score("free-run", -300.0, 0.97, 6.0)  # in range, six times too fast
-    dancing = tr.select_score("free-run", -280.0, 0.6, 1.0)
+    frozen = closed_loop.select_score("free-run", -300.0, 1.0, 0.1)  # in range by barely moving
+    jitter = closed_loop.select_score("free-run", -300.0, 0.97, 6.0)  # in range, six times too fast
+    dancing = closed_loop.select_score("free-run", -280.0, 0.6, 1.0)
     assert dancing > frozen and dancing > jitter
     # the NLL alone decides with --select nll, and when the check could not run
-    assert tr.select_score("nll", -300.0, 0.1, 1.0) > tr.select_score("nll", -280.0, 0.9, 1.0)
-    assert tr.select_score("free-run", -300.0, None, None) > tr.select_score("free-run", -280.0, None, None)
-    assert dancing > tr.select_score("free-run", -300.0, None, None)
+    assert closed_loop.select_score("nll", -300.0, 0.1, 1.0) > closed_loop.select_score("nll", -280.0, 0.9, 1.0)
+    assert closed_loop.select_score("free-run", -300.0, None, None) > closed_loop.select_score("free-run", -280.0, None, None)
+    assert dancing > closed_loop.select_score("free-run", -300.0, None, None)

@@ -7,7 +7,9 @@ import numpy as np
 import soundfile as sf
 
 from engine import cli
-from export import evaluate as ev
+from export.eval_conditions import unseen_songs
+from export.eval_report import listening_shown
+from export.eval_scores import NLL_BLOCK_S
 from export.dataset import load_dataset
 from motion_files import tsv_text, world_motion
 
@@ -33,26 +35,26 @@ def _folder(tmp_path, stimuli):
 def test_unseen_is_another_recordings_song_not_danced_by_the_test_recording(tmp_path):
     ds = load_dataset(_folder(tmp_path, [("waltz", "test"), ("waltz", "train"), ("tango", "val")]))
     test = ds.split("test")
-    feats, info = ev.unseen_songs(ds, test, 90)
+    feats, info = unseen_songs(ds, test, 90)
     assert info[0]["kind"] == "recording" and info[0]["stimulus"] == "tango" and "rec2" in info[0]["source"]
     np.testing.assert_array_equal(feats[0], ds.recordings[2].features)  # tango's features, not the waltz's
 
 
 def test_declared_song_wins_and_a_single_song_dataset_says_synthesised(tmp_path):
     root = _folder(tmp_path, [("waltz", "test"), ("waltz", "train"), ("waltz", "val")])
-    _, info = ev.unseen_songs(load_dataset(root), load_dataset(root).split("test"), 90)
+    _, info = unseen_songs(load_dataset(root), load_dataset(root).split("test"), 90)
     assert info[0]["kind"] == "synthesised" and "not real music" in info[0]["source"]
     assert cli.main(["dataset", "unseen", str(root), _song(tmp_path / "held.wav", 1234)]) == 0
     assert cli.main(["dataset", "unseen", str(root), str(tmp_path / "waltz.wav")]) == 2  # danced to: not unseen
     ds = load_dataset(root)
-    feats, info = ev.unseen_songs(ds, ds.split("test"), 90)
+    feats, info = unseen_songs(ds, ds.split("test"), 90)
     assert info[0]["kind"] == "declared" and "audio/unseen.wav" in info[0]["source"]
     assert not np.allclose(feats[0], ds.split("test")[0].features)
 
 
 def test_listening_needs_two_standard_errors_over_two_units():
-    assert ev.listening_shown({"mean": 1.0, "sem": 0.3, "n": 4})
-    assert not ev.listening_shown({"mean": 1.1, "sem": 0.6, "n": 4})  # +1.1 +- 0.6: within 2 s.e.
-    assert not ev.listening_shown({"mean": 5.0, "sem": 0.0, "n": 1})  # one block: no standard error
-    assert not ev.listening_shown({"mean": -3.0, "sem": 0.1, "n": 9})
-    assert ev.NLL_BLOCK_S >= 20
+    assert listening_shown({"mean": 1.0, "sem": 0.3, "n": 4})
+    assert not listening_shown({"mean": 1.1, "sem": 0.6, "n": 4})  # +1.1 +- 0.6: within 2 s.e.
+    assert not listening_shown({"mean": 5.0, "sem": 0.0, "n": 1})  # one block: no standard error
+    assert not listening_shown({"mean": -3.0, "sem": 0.1, "n": 9})
+    assert NLL_BLOCK_S >= 20

@@ -13,15 +13,15 @@ import shutil
 import socket
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 from cli_helpers import DANCER, ENV, free_port  # noqa: E402
+from project_files import ROOT
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+EXAMPLES = ROOT / "examples"
 PD = ["pd", "-nogui", "-noaudio", "-nomidi", "-nrt", "-noprefs", "-stderr"]
 ENGINE_READY_S = 30.0  # onnxruntime + numba start-up on a loaded 2-core machine
 PD_RUN_S = 20.0  # the driver quits after ~3.5 s of its own delays

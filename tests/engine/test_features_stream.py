@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import os
 
 import numpy as np
 import pytest
 
 from engine import features as F
 from features_signals import FS, bursts, clicks, noise
+from project_files import ROOT
 
-GOLDEN = os.path.join(os.path.dirname(__file__), "data", "features_golden.npz")
+GOLDEN = str(ROOT / "tests" / "data" / "features_golden.npz")
 
 
 def stream(x, sizes, fs=FS, beat=False):
@@ -161,5 +161,5 @@ def test_golden_values_regression():
         np.testing.assert_allclose(F.extract(x, fs), ref[name], rtol=1e-9, atol=1e-12, err_msg=name)
 
 
-if __name__ == "__main__":  # python tests/test_features_stream.py regenerates the golden file
+if __name__ == "__main__":  # python tests/engine/test_features_stream.py regenerates the golden file
     np.savez(GOLDEN, **{n: F.extract(x, 48_000 if n.endswith("48k") else FS) for n, x in golden_signals().items()})

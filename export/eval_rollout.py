@@ -1,0 +1,166 @@
+"""The rollouts of `dancer evaluate`: every condition, recording and seed as one batch, one
+onnxruntime `model.step` per frame, in the engine's two modes (follow and generate), and the long
+free run of the bare model for the stability measure.
+
+Generate rows follow the live engine's bad-output rule (engine/loop.py, `EngineResetRule`), so the
+evaluation measures what `dancer run` emits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
+from engine.loop import ResetGlide, good_poses, lock_bones, range_bounds_m
+from engine.normalise import pose_to_unit
+from export import eval_measures as em
+from export.eval_conditions import CONDITIONS
+
+
+def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prime: np.ndarray,
+                       samples: int, targets: np.ndarray | None, seed: int, temperature: float,
+                       sigma_temperature: float, desc: str = "rollout", progress: bool = True,
+                       guard: bool = True) -> dict:
+    """Follow and generate rows in one batch, one `model.step` per frame.
+
+    guard: the generate rows follow the live engine's bad-output rule (engine/loop.py): a draw that
+    is not finite or leaves the divergence margin puts that row's state and pose back where they
+    were right after the prime (counted in `resets`, (Ng,); those that broke the body-plausibility
+    rule also in `collapses`), and `generate` holds what the engine
+    would emit (the ResetGlide from the last good pose), not the snapped poses it feeds back.
+    guard=False is the bare model, for the stability measure.
+
+    follow_frames (Nf, T, 66+F) model inputs; each follow row's prediction is sampled `samples` times.
+    gen_features (Ng, T, F) normalised features; gen_prime (Ng, P, 66) units fed before free running.
+    targets (Nf, T, 66) units: the true poses the follow rows are scored against (or None).
+    Returns nll (Nf, T) nats (NaN at t = 0), mean (Nf, T, 66) mixture means in units,
+    follow (Nf * samples, T, 66) and generate (Ng, T, 66) sampled units, float32; row f * samples + s
+    is follow row f's sample s. Frame 0 of each output is the input pose of frame 0.
+    """
+    from tqdm import tqdm
+
+    from engine.sampler import MixtureSampler
+
+    nf, T, width = follow_frames.shape
+    ng, P = gen_prime.shape[0], gen_prime.shape[1]
+    n_dim = width - gen_features.shape[2]
+    model.reset(batch=nf + ng)
+    sample_rows = np.concatenate([np.repeat(np.arange(nf), samples), nf + np.arange(ng)])
+    n_follow_samples = nf * samples
+    sampler = MixtureSampler(seed=seed, batch=len(sample_rows), n_dim=n_dim)
+    frame = np.zeros((nf + ng, width), np.float32)
+    out = _empty_outputs(follow_frames, gen_prime, samples, n_dim)
+    nll, mean, follow, gen = out["nll"], out["mean"], out["follow"], out["generate"]
+    rule = EngineResetRule(model, nf, gen[:, max(P - 1, 0)]) if guard and ng else None
+    fed = gen.copy()  # what the generate rows are fed (== gen without resets)
+    for t in tqdm(range(T - 1), desc=desc, unit="frame", disable=not progress, leave=False, mininterval=1.0):
+        frame[:nf] = follow_frames[:, t]
+        frame[nf:, :n_dim] = fed[:, t]
+        frame[nf:, n_dim:] = gen_features[:, t]
+        pi, mu, sigma = model.step(frame)
+        if nf:
+            if targets is not None:
+                nll[:, t + 1] = em.mixture_nll(pi[:nf], mu[:nf], sigma[:nf], targets[:, t + 1])
+            mean[:, t + 1] = em.mixture_mean(pi[:nf], mu[:nf])
+        draw = sampler.sample(pi[sample_rows], mu[sample_rows], sigma[sample_rows], temperature, sigma_temperature)
+        draw_m = model.decode(draw)  # metres, once: the bone lock and the rule apply here, as in the engine
+        finite = np.isfinite(draw_m).all(axis=1)
+        draw_m[finite] = lock_bones(draw_m[finite], model.bone_lengths)
+        draw[finite] = pose_to_unit(draw_m[finite], model.pose_min, model.pose_max)  # what is stored and fed
+        follow[:, t + 1] = draw[:n_follow_samples]
+        if t + 1 >= P:
+            g = draw[n_follow_samples:]
+            if rule is not None:
+                fed[:, t + 1], gen[:, t + 1] = rule.apply(g, draw_m[n_follow_samples:], gen[:, t],
+                                                          sampler.last_bad[n_follow_samples:])
+            else:
+                fed[:, t + 1] = g
+                gen[:, t + 1] = g
+    if rule is not None:
+        out["resets"], out["collapses"] = rule.resets, rule.collapses
+    return out
+
+
+def _empty_outputs(follow_frames: np.ndarray, gen_prime: np.ndarray, samples: int, n_dim: int) -> dict:
+    """rollout_conditions' outputs before the first step: frame 0 (and the generate rows' prime) filled."""
+    nf, T = follow_frames.shape[:2]
+    ng, P = gen_prime.shape[:2]
+    follow = np.zeros((nf * samples, T, n_dim), np.float32)
+    mean = np.zeros((nf, T, n_dim), np.float32)
+    if nf:
+        follow[:, 0] = np.repeat(follow_frames[:, 0, :n_dim], samples, axis=0)
+        mean[:, 0] = follow_frames[:, 0, :n_dim]
+    gen = np.zeros((ng, T, n_dim), np.float32)
+    gen[:, :P] = gen_prime[:, :T]
+    return {"nll": np.full((nf, T), np.nan), "mean": mean, "follow": follow, "generate": gen,
+            "resets": np.zeros(ng, np.int64), "collapses": np.zeros(ng, np.int64)}
+
+
+class EngineResetRule:
+    """The live engine's bad-output rule for the generate rows (engine/loop.py), row by row: a draw
+    that is not finite, leaves the divergence margin or breaks the body-plausibility rule puts that
+    row's state and pose back where they were right after the prime, and what goes out glides from
+    the last good pose (ResetGlide), as `dancer run` emits it.
+
+    The generate rows are the model's batch rows from `first_row` on; `primed` (Ng, D) units is
+    each row's last prime pose (where the first free draw fails, it stands in for it)."""
+
+    def __init__(self, model, first_row: int, primed: np.ndarray):
+        self.model, self.first_row = model, first_row
+        self.bounds_m = range_bounds_m(model.pose_min, model.pose_max)
+        self.snapshot = None  # (state rows of the generate dancers, their first free pose) once primed
+        self.glide = ResetGlide(len(primed), model.bone_lengths)
+        self.last_out = model.decode(primed)  # metres, what went out last
+        self.resets = np.zeros(len(primed), np.int64)
+        self.collapses = np.zeros(len(primed), np.int64)  # draws that broke the body rule (each also a reset)
+
+    def apply(self, draw: np.ndarray, draw_m: np.ndarray, previous: np.ndarray,
+              sampler_bad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """draw (Ng, D) units, this frame's samples (changed in place where bad), draw_m (Ng, D) the
+        same decoded to metres (bone-locked); previous (Ng, D) the rows' previous output; sampler_bad
+        the sampler's own bad flags -> (the poses fed back, the poses emitted), units."""
+        model = self.model
+        good, body_ok = good_poses(draw_m, self.bounds_m, model.body_bounds, sampler_bad)
+        bad = ~good
+        if self.snapshot is None:
+            draw[bad] = previous[bad]  # the first free pose: the prime's last where it failed
+            self.snapshot = ([a[self.first_row:].copy() for a in model.state], draw.copy())
+        elif bad.any():
+            self.resets += bad
+            self.collapses += ~body_ok
+            state = model.state
+            for array, saved in zip(state, self.snapshot[0]):
+                array[self.first_row:][bad] = saved[bad]
+            model.state = state
+            draw[bad] = self.snapshot[1][bad]
+            self.glide.start(bad, self.last_out)
+        self.last_out = self.glide.apply(model.decode(draw))
+        return draw, pose_to_unit(self.last_out, model.pose_min, model.pose_max)
+
+
+def stability_run(model, recording, feats: dict, prime_units: np.ndarray, seconds: float, seeds: int, seed: int,
+                  temperature: float, sigma_temperature: float, real_speed: float, progress: bool) -> dict:
+    """`seconds` of free-running generate per condition x seed, one batch; the music is looped."""
+    T = int(round(seconds * FPS))
+    P = len(prime_units)
+    norm = []
+    for c in CONDITIONS:
+        f = feats[c][0]
+        looped = np.resize(f, (T, f.shape[1]))
+        norm.append(model.encode(np.zeros((T, POSE_DIM)), looped)[:, POSE_DIM:])
+    gen_feats = np.repeat(np.stack(norm), seeds, axis=0)  # (C * seeds, T, F)
+    prime = np.repeat(prime_units[None], len(CONDITIONS) * seeds, axis=0)
+    empty = np.zeros((0, T, POSE_DIM + gen_feats.shape[2]), np.float32)
+    run = rollout_conditions(model, empty, gen_feats, prime, 1, None, seed + 1, temperature, sigma_temperature,
+                  desc="stability", progress=progress, guard=False)  # the bare model: does it stay?
+    out = {"seconds": seconds, "seeds": seeds, "prime_recording": recording.id, "conditions": {}}
+    for ci, c in enumerate(CONDITIONS):
+        runs = []
+        for s in range(seeds):
+            u = run["generate"][ci * seeds + s]
+            m = model.decode(u).reshape(T, *JOINT_SHAPE)
+            runs.append(em.stability(m[P:], model.pose_min, model.pose_max, real_speed, body_bounds=model.body_bounds))
+        out["conditions"][c] = {"runs": runs, "stable_fraction": float(np.mean([r["stable"] for r in runs])),
+                                "in_range_fraction": em.spread([r["in_range_fraction"] for r in runs]),
+                                "collapsed_fraction": em.spread([r["collapsed_fraction"] for r in runs])}
+    return out

@@ -1,0 +1,405 @@
+"""One `dancer train` run, top to bottom: data, model and optimiser, the epoch loop (the updates and
+their loss), the validation NLL, and after each epoch the closed-loop check, the checkpoints and
+the metrics. The command's options and what they mean: export/train.py.
+
+Determinism: same seed, same thread count, same device -> the same run, bit for bit on CPU, and
+--resume continues it exactly (the learning rate is a function of the epoch, the torch RNG state
+is checkpointed). Under torchrun --batch-size stays the global batch, split evenly over ranks, so
+a run gives the same updates at any world size up to float rounding; rank 0 alone writes files.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from engine.contract import FEATURE_NAMES, MANIFEST_NAME, POSE_DIM
+from engine.errors import UsageError
+from export import closed_loop, distributed
+from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask,
+                                  parse_auto_condition)
+from export.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint
+from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
+from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
+from export.pose_noise import add_pose_noise, drift_step_scale
+from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
+
+GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
+
+
+@dataclass
+class Windows:
+    """The run's data: the dataset, its normalisation and the windows training and validation read."""
+
+    dataset: Dataset
+    norms: Norms
+    train_set: SequenceDataset
+    val_set: SequenceDataset
+    val_shuffled: SequenceDataset  # the validation windows hearing another recording's features
+
+
+@dataclass
+class Progress:
+    """Where the run stands; a checkpoint stores it and --resume reads it back."""
+
+    epoch: int = 0
+    step: int = 0
+    best_val: float = math.inf
+    bad_epochs: int = 0
+    best_score: float = -math.inf
+
+
+@dataclass
+class Run:
+    """The fixed objects of one run."""
+
+    args: object
+    out: Path
+    cfg: MDRNNConfig
+    model: MDRNN
+    net: nn.Module  # the auto-conditioned rollout, DDP-wrapped under torchrun
+    optimizer: torch.optim.Optimizer
+    sampler: torch.utils.data.DistributedSampler
+    loader: torch.utils.data.DataLoader
+    windows: Windows
+    rank: int
+    world: int
+    device: torch.device
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+@dataclass
+class Recipe:
+    """What each update does to its batch: pose noise, drift noise and the GT/GEN cycle."""
+
+    pose_noise: float
+    walk_scale: torch.Tensor | None  # drift noise step (POSE_DIM,), None: off
+    gt_frames: int
+    gen_max: int
+    warmup_steps: float  # updates over which GEN ramps up to gen_max
+    feed: str  # what a GEN frame is fed: "mean" or "sample"
+    gen_loss: str  # how GEN frames are scored: "nll" or "mse"
+
+
+def train(args, feature_names: list[str]) -> int:
+    """Run `dancer train` with checked arguments; -> exit status (0, or 1 on a non-finite loss)."""
+    out = Path(args.out)
+    if args.resume and not (out / "last.pt").is_file():
+        raise UsageError(f"--resume: {out / 'last.pt'} does not exist")
+    t_start = time.monotonic()
+    rank, world, device = distributed.setup(args.device)
+    if args.batch_size % world:
+        raise UsageError(f"--batch-size {args.batch_size} must divide evenly over {world} processes")
+    log = print if rank == 0 else (lambda *a, **k: None)
+    make_deterministic(args.threads, args.seed)
+
+    dataset = _load_dataset_once(args.data, feature_names, rank, world)
+    if not dataset.split("val"):
+        raise UsageError(f"{dataset.path / MANIFEST_NAME}: no recordings with split 'val'")
+    resume_ckpt = load_resume(out) if args.resume else None
+    init_ckpt = load_init(args.init) if args.init is not None else None
+    windows = prepare_windows(args, dataset, feature_names, resume_ckpt, init_ckpt, log, world)
+    cfg, model = build_model(args, feature_names, windows, resume_ckpt, init_ckpt, log, device)
+    optimizer = make_optimizer(args, model)
+    progress = resume_progress(resume_ckpt, model, optimizer, args.lr)
+    log(f"dancer train: preset {cfg.preset}, {count_parameters(model):,} parameters, hidden {list(cfg.hidden)}, "
+        f"K={cfg.mixtures}; {len(windows.train_set)} training sequences of {args.seq_len} frames "
+        f"(stride {args.stride}), {len(windows.val_set)} validation; device {device}, {world} process(es), "
+        f"{args.threads} thread(s) each")
+    run = _assemble_run(args, out, cfg, model, optimizer, windows, rank, world, device)
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] <= progress.epoch] if args.resume else []
+    facts = run_facts(args, dataset, windows.norms, feature_names)
+    recipe = make_recipe(args, windows, len(run.loader), device, log)
+    status = epoch_loop(run, recipe, progress, rows, facts, t_start)
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return status
+
+
+def make_deterministic(threads: int, seed: int) -> None:
+    """The global torch and numpy settings that make a run reproducible (main() restores torch's)."""
+    torch.set_num_threads(threads)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+
+
+def _load_dataset_once(path, feature_names: list[str], rank: int, world: int) -> Dataset:
+    """The dataset folder with its features; under torchrun rank 0 fills the feature cache first and
+    the others then read it."""
+    if world > 1 and rank != 0:
+        torch.distributed.barrier()
+    dataset = load_dataset(path, progress=rank == 0, features=feature_names)
+    if world > 1 and rank == 0:
+        torch.distributed.barrier()
+    return dataset
+
+
+def prepare_windows(args, dataset: Dataset, feature_names: list[str], resume_ckpt: dict | None,
+                    init_ckpt: dict | None, log, world: int) -> Windows:
+    """The normalisation (fitted on the training split, or a resumed or fine-tuned checkpoint's) and
+    the training and validation windows; UsageError when the recordings cannot give them."""
+    train, val = dataset.split("train"), dataset.split("val")
+    norms = fit_norms(train, feature_names, yaw_augment=args.yaw_augment)
+    kept = resume_ckpt if resume_ckpt is not None else init_ckpt if args.init_norms == "checkpoint" else None
+    if kept is not None:  # the stored normalisation: a resumed or fine-tuned run scales as the weights expect
+        norms.pose_min = np.asarray(kept["pose_min"])
+        norms.pose_max = np.asarray(kept["pose_max"])
+        norms.feature_norm = kept["feature_norm"]
+    if init_ckpt is not None:
+        log_init_range(log, train, norms, args.init)
+    # Every validation recording is scored (a window no longer than the shortest), so early stopping
+    # averages over all of them, not over the one or two long enough for --seq-len.
+    val_len = min(args.seq_len, min(r.n_frames for r in val) - 1)
+    log(f"dancer train: validation: {len(val)} recording(s), windows of {val_len} frames")
+    if len(val) < 2:
+        log(f"dancer train: warning: one validation recording ({val[0].id}): early stopping follows its noise; "
+            "give two (dancer dataset add --split val)")
+    train_set = SequenceDataset(train, args.seq_len, args.stride, norms, yaw_augment=args.yaw_augment)
+    val_set = SequenceDataset(val, val_len, val_len, norms)  # each validation frame once
+    val_shuffled = SequenceDataset(with_features_of(val, val), val_len, val_len, norms)
+    if len(train_set) < world or len(val_set) == 0:
+        raise UsageError(f"recordings are too short for --seq-len {args.seq_len}: "
+                         f"{len(train_set)} training and {len(val_set)} validation windows")
+    return Windows(dataset, norms, train_set, val_set, val_shuffled)
+
+
+def build_model(args, feature_names: list[str], windows: Windows, resume_ckpt: dict | None, init_ckpt: dict | None,
+                log, device: torch.device) -> tuple[MDRNNConfig, MDRNN]:
+    """The network: the preset's (input width following the feature list) with the training set's
+    fixed scales, or a resumed or fine-tuned checkpoint's config (and, for --init, its weights)."""
+    out = Path(args.out)
+    source = resume_ckpt if resume_ckpt is not None else init_ckpt
+    cfg = MDRNNConfig(**source["config"]) if source is not None else PRESETS[args.preset]
+    if source is not None and list(source.get("features", FEATURE_NAMES)) != feature_names:
+        raise UsageError(f"--features {','.join(feature_names)}: the checkpoint was trained on "
+                         f"{','.join(source.get('features', FEATURE_NAMES))}")
+    if source is None:  # the input width follows the feature list (POSE_DIM pose values + F features)
+        cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names)})
+    if resume_ckpt is not None and cfg.preset != args.preset:
+        raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
+    model = MDRNN(cfg)
+    if init_ckpt is not None:  # weights and input/output scales: the pretrained function, unchanged
+        model.load_state_dict(init_ckpt["model"])
+        log(f"dancer train: fine-tuning {args.init} (preset {cfg.preset}, epoch {init_ckpt.get('epoch')}, "
+            f"{args.init_norms} normalisation)")
+    if source is None:  # fixed training-set scales (resume, init: they come with the state dict)
+        frames = [windows.norms.frames(r.motion, r.features) for r in windows.dataset.split("train")]
+        model.set_scales(np.concatenate([f[:-1] for f in frames]), np.concatenate([f[1:, :POSE_DIM] for f in frames]))
+    return cfg, model.to(device)
+
+
+def make_optimizer(args, model: MDRNN) -> torch.optim.Optimizer:
+    """Adam, or AdamW with --weight-decay > 0."""
+    if args.weight_decay > 0:
+        return torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    return torch.optim.Adam(model.parameters(), lr=args.lr)
+
+
+def resume_progress(resume_ckpt: dict | None, model: MDRNN, optimizer: torch.optim.Optimizer,
+                    lr: float) -> Progress:
+    """A fresh run's Progress, or a resumed one's with its weights, optimiser and RNG state restored."""
+    if resume_ckpt is None:
+        return Progress()
+    model.load_state_dict(resume_ckpt["model"])
+    optimizer.load_state_dict(resume_ckpt["optimizer"])
+    for group in optimizer.param_groups:
+        group["lr"] = lr  # --lr on a resumed run sets the new rate
+    progress = Progress(resume_ckpt["epoch"], resume_ckpt["step"], resume_ckpt["best_val_nll"],
+                        resume_ckpt.get("bad_epochs", 0), resume_ckpt.get("best_select_score", -math.inf))
+    torch.set_rng_state(resume_ckpt["rng"]["torch"])
+    return progress
+
+
+def _assemble_run(args, out: Path, cfg: MDRNNConfig, model: MDRNN, optimizer, windows: Windows, rank: int,
+                  world: int, device: torch.device) -> Run:
+    """The DDP wrapper and the batch loader around the model and the training windows."""
+    # DDP wraps the rollout, not the model: an auto-conditioned update calls the model many times.
+    net = AutoconditionedRollout(model)
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+    # The same permutation at any world size (DistributedSampler with one replica when alone):
+    # rank r's batch i holds global batch i's windows r, r + world, ..., so updates do not depend on it.
+    sampler = torch.utils.data.DistributedSampler(windows.train_set, num_replicas=world, rank=rank, shuffle=True,
+                                                  seed=args.seed, drop_last=True)
+    loader = torch.utils.data.DataLoader(windows.train_set, batch_size=args.batch_size // world, sampler=sampler,
+                                         drop_last=True, num_workers=0)
+    if len(loader) == 0:
+        raise UsageError(f"--batch-size {args.batch_size} is larger than the {len(windows.train_set)} "
+                         "training sequences")
+    return Run(args, out, cfg, model, net, optimizer, sampler, loader, windows, rank, world, device)
+
+
+def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.device, log) -> Recipe:
+    """The per-update settings from the options (and the training data, for the drift noise's step)."""
+    gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
+    warmup_steps = args.auto_condition_warmup * batches_per_epoch
+    walk_scale = drift_step_scale(args.pose_noise_walk, windows.dataset.split("train"), windows.norms, device)
+    if gen_max:
+        log(f"auto-conditioning: {gt_frames} true-input frames, then {gen_max} fed the model's own prediction"
+            + (f", ramped over {args.auto_condition_warmup:g} epochs" if warmup_steps > 0 else ""))
+    return Recipe(args.pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
+                  args.auto_condition_loss)
+
+
+# --- the loop ------------------------------------------------------------------------------------
+
+def epoch_loop(run: Run, recipe: Recipe, progress: Progress, rows: list[dict], facts: dict, t_start: float) -> int:
+    """Epochs until --epochs, --patience or --max-minutes ends the run; -> exit status."""
+    args = run.args
+    budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
+    status, out_of_time = 0, False
+    while progress.epoch < args.epochs and progress.bad_epochs < args.patience and not out_of_time:
+        t_epoch = time.monotonic()
+        status, out_of_time, loss_sum, frame_sum = train_epoch(run, recipe, progress, t_start, budget_s)
+        if status:
+            break
+        progress.epoch += 1
+        status = end_epoch(run, progress, rows, facts, loss_sum / max(frame_sum, 1.0), t_epoch)
+        if status:
+            break
+    if run.is_main and status == 0:
+        why = ("time budget spent" if out_of_time else
+               f"no improvement for {args.patience} epochs" if progress.bad_epochs >= args.patience else "epochs done")
+        print(f"dancer train: {why} after epoch {progress.epoch}; best val NLL {progress.best_val:.3f}; best.pt is "
+              "the epoch with the "
+              + ("lowest validation NLL" if args.select == "nll" else "best free-run score (in range x speed match)")
+              + f" -> {run.out / 'best.pt'}")
+    return status
+
+
+def train_epoch(run: Run, recipe: Recipe, progress: Progress, t_start: float,
+                budget_s: float) -> tuple[int, bool, float, float]:
+    """One pass over the training windows -> (status, out of time, summed NLL, summed frames), the
+    sums over every rank. Status 1: a non-finite loss or gradient (nothing is stepped for it). Out
+    of time: budget_s seconds since t_start are spent (the epoch ends after this update)."""
+    from tqdm import tqdm
+
+    args = run.args
+    run.sampler.set_epoch(progress.epoch)
+    for group in run.optimizer.param_groups:  # a function of the epoch alone, so --resume reproduces it
+        group["lr"] = args.lr * args.lr_decay ** progress.epoch
+    loss_sum, frame_sum = 0.0, 0.0
+    bar = tqdm(run.loader, desc=f"epoch {progress.epoch + 1}/{args.epochs}", unit="batch", disable=not run.is_main,
+               leave=False, dynamic_ncols=True)
+    for x, y in bar:
+        g_loss, g_frames, g_bad = update(run, recipe, progress.step, x.to(run.device), y.to(run.device))
+        if not math.isfinite(g_loss) or g_bad:
+            bar.close()
+            print(f"dancer train: error: non-finite loss at epoch {progress.epoch + 1}, step {progress.step + 1} "
+                  f"(try a lower --lr); kept the last good checkpoint in {run.out}", file=sys.stderr)
+            return 1, False, loss_sum, frame_sum
+        run.optimizer.step()
+        progress.step += 1
+        loss_sum, frame_sum = loss_sum + g_loss, frame_sum + g_frames
+        if run.is_main:
+            bar.set_postfix(nll=f"{g_loss / g_frames:.2f}", refresh=False)
+        if time.monotonic() - t_start > budget_s:
+            bar.close()
+            return 0, True, loss_sum, frame_sum
+    bar.close()
+    return 0, False, loss_sum, frame_sum
+
+
+def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor) -> tuple[float, float, float]:
+    """The gradient of one batch, clipped (the caller steps the optimiser) -> (summed NLL, frames,
+    1.0 if the gradient is not finite), summed over every rank so that all stop together.
+    x (B, T, POSE_DIM + F) inputs, y (B, T, POSE_DIM) next poses, normalised."""
+    x, noise = add_pose_noise(x, recipe.pose_noise, recipe.walk_scale, run.device)
+    gen_now = gen_frames_at(step, recipe.gen_max, recipe.warmup_steps)
+    pi, mu, sigma = run.net(x, recipe.gt_frames, gen_now, noise, recipe.feed)
+    s, n = mdn_nll_sum(pi, mu, sigma, y)
+    loss = s
+    if recipe.gen_loss == "mse" and gen_now:
+        scale = run.model.out_scale if run.cfg.standardise else torch.ones(y.shape[-1], device=run.device)
+        loss, n = closed_loop_loss(pi, mu, sigma, y, gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device), scale)
+        s = s.detach()  # the logged train NLL stays the NLL of every frame
+    run.optimizer.zero_grad(set_to_none=True)
+    (loss / n).backward()
+    grad_norm = nn.utils.clip_grad_norm_(run.model.parameters(), GRAD_CLIP_NORM)
+    return tuple(distributed.all_sum([s.item(), float(n), float(not torch.isfinite(grad_norm))], run.world,
+                                     run.device))
+
+
+def end_epoch(run: Run, progress: Progress, rows: list[dict], facts: dict, train_nll: float, t_epoch: float) -> int:
+    """Validate, run the closed-loop check, and (rank 0) write the checkpoints, metrics.csv and the
+    learning curve; -> 1 on a non-finite validation NLL, else 0."""
+    args, w = run.args, run.windows
+    val_nll = validation_nll(run.model, w.val_set, args.batch_size, run.rank, run.world, run.device)
+    val_shuf = validation_nll(run.model, w.val_shuffled, args.batch_size, run.rank, run.world, run.device)
+    # Rank 0 alone: it writes the metrics, and the check is one small batch.
+    lag_s = closed_loop.hand_flux_lag_s(w.dataset.manifest)
+    check = (closed_loop.epoch_check(run.model, w.dataset.split("val"), w.norms, run.device, lag_s) if run.is_main
+             else dict.fromkeys(("val_gen_hand_flux_r", "val_gen_hand_flux_r_shuffled_audio", "val_gen_in_range",
+                                 "val_gen_speed_ratio")))
+    if not math.isfinite(val_nll):
+        print(f"dancer train: error: non-finite validation NLL at epoch {progress.epoch}; "
+              f"kept the last good checkpoint in {run.out}", file=sys.stderr)
+        return 1
+    improved = val_nll < progress.best_val
+    progress.best_val, progress.bad_epochs = (val_nll, 0) if improved else (progress.best_val, progress.bad_epochs + 1)
+    score = closed_loop.select_score(args.select, val_nll, check["val_gen_in_range"], check["val_gen_speed_ratio"])
+    selected = score > progress.best_score
+    progress.best_score = score if selected else progress.best_score
+    row = {"epoch": progress.epoch, "train_nll": train_nll, "val_nll": val_nll, "val_nll_shuffled_audio": val_shuf,
+           **check, "seconds": time.monotonic() - t_epoch}
+    rows.append(row)
+    if run.is_main:
+        write_epoch(run, progress, rows, facts, val_nll, selected)
+    return 0
+
+
+def write_epoch(run: Run, progress: Progress, rows: list[dict], facts: dict, val_nll: float, selected: bool) -> None:
+    """best.pt (when this epoch is selected), last.pt, metrics.csv, learning_curve.png and the epoch's line."""
+    from tqdm import tqdm
+
+    ckpt = {"config": asdict(run.cfg), "model": run.model.state_dict(), "optimizer": run.optimizer.state_dict(),
+            "epoch": progress.epoch, "step": progress.step, "best_val_nll": progress.best_val, "val_nll": val_nll,
+            "best_select_score": progress.best_score, "select": run.args.select,
+            "bad_epochs": progress.bad_epochs, "rng": {"torch": torch.get_rng_state()}, **facts}
+    if selected:
+        save_checkpoint(ckpt, run.out / "best.pt")
+    save_checkpoint(ckpt, run.out / "last.pt")
+    write_metrics(rows, run.out / "metrics.csv")
+    plot_learning_curve(rows, run.out / "learning_curve.png")
+    r = rows[-1]
+    gen_r, gen_r_shuf = r["val_gen_hand_flux_r"], r["val_gen_hand_flux_r_shuffled_audio"]
+    in_range, speed_ratio = r["val_gen_in_range"], r["val_gen_speed_ratio"]
+    tqdm.write(f"epoch {r['epoch']}: train {r['train_nll']:.3f}  val {val_nll:.3f}  "
+               f"shuffled audio {r['val_nll_shuffled_audio']:.3f} (gap {r['val_nll_shuffled_audio'] - val_nll:+.3f})"
+               + (f"  free-run hand~flux r {gen_r:+.2f} (shuffled {gen_r_shuf:+.2f})" if gen_r is not None else "")
+               + (f"  free-run in range {in_range:.2f}, speed x{speed_ratio:.2f}" if in_range is not None else "")
+               + f"  {r['seconds']:.0f} s{'  *best' if selected else ''}")
+
+
+@torch.no_grad()
+def validation_nll(model: nn.Module, data: SequenceDataset, batch: int, rank: int, world: int,
+                   device: torch.device) -> float:
+    """Mean NLL per frame over `data`, each rank scoring every world-th window, summed exactly."""
+    model.eval()
+    total, frames = 0.0, 0
+    idx = list(range(rank, len(data), world))
+    for i in range(0, len(idx), batch):
+        items = [data[j] for j in idx[i:i + batch]]
+        x = torch.stack([a for a, _ in items]).to(device)
+        y = torch.stack([b for _, b in items]).to(device)
+        pi, mu, sigma, _ = model(x)
+        s, n = mdn_nll_sum(pi, mu, sigma, y)
+        total, frames = total + float(s), frames + n
+    model.train()
+    total, frames = distributed.all_sum([total, float(frames)], world, device)
+    return total / max(frames, 1.0)
