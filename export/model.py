@@ -26,6 +26,9 @@ so a plain head spends most of a CPU training budget learning the identity, and 
 reaches even constant-velocity extrapolation's likelihood (measured: val NLL -54 nats/frame after
 6 epochs against constant velocity's -209). Preset `paper-original` keeps the paper's absolute head.
 
+`dropout` (`dancer train --dropout P`, default 0) zeroes a fraction P of each LSTM layer's outputs in
+training only, a regulariser for fine-tuning on a few recordings; the exported graph has none.
+
 `standardise=True` (the small and paper presets) adds fixed, training-set scales inside the network: the LSTM
 sees each input (min-max pose, normalised features) as a z-score, and the head's mean offset and
 sigma are in units of each coordinate's frame-to-frame change. The min-max pose changes by only
@@ -62,6 +65,7 @@ class MDRNNConfig:
     preset: str = "paper"
     residual: bool = False  # mu relative to the input pose (the first n_outputs inputs)
     standardise: bool = False  # fixed input z-scores and output scales (buffers, see set_scales)
+    dropout: float = 0.0  # fraction of each LSTM layer's outputs zeroed in training; off in eval and ONNX
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)  # a checkpoint stores it as a list
@@ -96,6 +100,8 @@ class MDRNN(nn.Module):
         self.lstms = nn.ModuleList(nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(cfg.hidden)))
         k, d = cfg.mixtures, cfg.n_outputs
         self.head = nn.Linear(cfg.hidden[-1], k + 2 * k * d)
+        # Between layers and before the head (no parameters: checkpoints without it load unchanged).
+        self.drop = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else None
         if cfg.standardise:
             self.register_buffer("in_mean", torch.zeros(cfg.n_inputs))
             self.register_buffer("in_std", torch.ones(cfg.n_inputs))
@@ -143,6 +149,8 @@ class MDRNN(nn.Module):
         for lstm, (h0, c0) in zip(self.lstms, state):
             h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
             new_state.append((hn.squeeze(0), cn.squeeze(0)))
+            if self.drop is not None:
+                h = self.drop(h)
         pi_logits, mu, sigma = self._mixture(self.head(h))
         if self.cfg.residual:
             mu = mu + x[..., : self.cfg.n_outputs].unsqueeze(-2)

@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init-norms", choices=("checkpoint", "data"), default="checkpoint",
                         help="with --init: keep the checkpoint's pose/feature normalisation (default: a pose then "
                              "means the same input to the pretrained weights) or refit it on this training split")
+    parser.add_argument("--dropout", type=float, default=0.0, metavar="P",
+                        help="fraction of each LSTM layer's outputs zeroed in training (default 0: none); "
+                             "regularises a fine-tune on a few recordings (docs/datasets.md)")
     parser.add_argument("--weight-decay", type=float, default=0.0,
                         help="AdamW decoupled weight decay (default 0: plain Adam); regularises a fine-tune on a "
                              "few recordings")
@@ -139,6 +142,8 @@ def _check_args(args: argparse.Namespace) -> None:
     parse_auto_condition(args.auto_condition)
     if not (args.auto_condition_warmup >= 0 and math.isfinite(args.auto_condition_warmup)):
         raise UsageError("--auto-condition-warmup must be a non-negative number of epochs")
+    if not 0 <= args.dropout < 1:
+        raise UsageError(f"--dropout {args.dropout}: must be in [0, 1)")
     if not (args.weight_decay >= 0 and math.isfinite(args.weight_decay)):
         raise UsageError("--weight-decay must be a non-negative number")
     if args.init is not None and args.resume:

@@ -190,6 +190,7 @@ def build_model(args, feature_names: list[str], windows: Windows, resume_ckpt: d
                          f"{','.join(source.get('features', FEATURE_NAMES))}")
     if source is None:  # the input width follows the feature list (POSE_DIM pose values + F features)
         cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names)})
+    cfg = MDRNNConfig(**{**asdict(cfg), "dropout": float(args.dropout)})  # a training setting: this run's
     if resume_ckpt is not None and cfg.preset != args.preset:
         raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
     model = MDRNN(cfg)

@@ -74,3 +74,29 @@ def test_init_from_an_exported_model_rebuilds_its_weights(tmp_path, random_model
     assert "fine-tuning" in capsys.readouterr().out
     (tmp_path / "bad.onnx").write_bytes(b"\x00garbage")
     assert train_run(data, tmp_path / "run2", "--init", str(tmp_path / "bad.onnx")) == 2
+
+
+def test_dropout_acts_in_training_only_and_exports_like_any_checkpoint(base, tmp_path):
+    root, ckpt = base
+    from export.model import MDRNN, MDRNNConfig
+    cfg = MDRNNConfig(**{**ckpt["config"], "dropout": 0.3})
+    model = MDRNN(cfg)
+    model.load_state_dict(ckpt["model"])  # no parameters of its own: the same state dict loads
+    plain = MDRNN(MDRNNConfig(**ckpt["config"]))
+    plain.load_state_dict(ckpt["model"])
+    x = torch.rand(2, 10, cfg.n_inputs)
+    model.train()
+    a, b = model(x)[1], model(x)[1]
+    assert not torch.equal(a, b)  # outputs are dropped at random while training
+    model.eval()
+    torch.testing.assert_close(model(x)[1], plain.eval()(x)[1], rtol=0, atol=0)  # identity in eval
+    # through the CLI: the run's checkpoint records it, and the exported graph runs without it
+    data = root / "synth"
+    assert train_run(data, tmp_path / "drop", "--epochs", "1", "--dropout", "0.2") == 0
+    saved = torch.load(tmp_path / "drop/best.pt", weights_only=True)
+    assert saved["config"]["dropout"] == 0.2
+    from export.onnx import export_checkpoint
+    from engine.model import DancerModel
+    export_checkpoint(saved, tmp_path / "drop.onnx", parity_steps=30)  # parity against torch in eval mode
+    assert DancerModel(tmp_path / "drop.onnx").n_features == 3
+    assert train_run(data, tmp_path / "x", "--dropout", "1") == 2
