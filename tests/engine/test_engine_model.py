@@ -11,8 +11,13 @@ import pytest
 
 from engine.model import DancerModel, ModelError
 
-onnx = pytest.importorskip("onnx")
-from onnx import TensorProto, helper  # noqa: E402
+
+
+@pytest.fixture()
+def onnx():
+    """The onnx package, to write malformed model files (the training extra); the tests that need
+    it skip without it, the others run on onnxruntime alone."""
+    return pytest.importorskip("onnx")
 
 
 def torch_steps(checkpoint, frames, state=None):
@@ -128,6 +133,8 @@ def test_engine_model_and_sampler_never_import_torch(random_model_path):
 
 def _graph_model(inputs, outputs, meta):
     """A tiny valid ONNX graph: each output = Identity of the frame, with the given names/shapes."""
+    from onnx import TensorProto, helper
+
     nodes = [helper.make_node("Identity", [inputs[0][0]], [name]) for name, _ in outputs]
     graph = helper.make_graph(nodes, "g",
                               [helper.make_tensor_value_info(n, TensorProto.FLOAT, s) for n, s in inputs],
@@ -162,21 +169,21 @@ def _meta(random_model_path):
     return DancerModel(random_model_path).meta
 
 
-def test_a_model_without_metadata_is_a_model_error(tmp_path):
+def test_a_model_without_metadata_is_a_model_error(tmp_path, onnx):
     path = tmp_path / "bare.onnx"
     onnx.save(_graph_model([("frame", ["batch", 69])], [("pi_logits", ["batch", 69])], None), path)
     with pytest.raises(ModelError, match="no 'dancer' metadata"):
         DancerModel(path)
 
 
-def test_metadata_that_is_not_json_is_a_model_error(tmp_path):
+def test_metadata_that_is_not_json_is_a_model_error(tmp_path, onnx):
     path = tmp_path / "badjson.onnx"
     onnx.save(_graph_model([("frame", ["batch", 69])], [("pi_logits", ["batch", 69])], "{oops"), path)
     with pytest.raises(ModelError, match="not valid JSON"):
         DancerModel(path)
 
 
-def test_metadata_missing_keys_are_named(tmp_path, random_model_path):
+def test_metadata_missing_keys_are_named(tmp_path, random_model_path, onnx):
     meta = _meta(random_model_path)
     del meta["pose_min"], meta["mixtures"]
     path = tmp_path / "nokeys.onnx"
@@ -185,7 +192,7 @@ def test_metadata_missing_keys_are_named(tmp_path, random_model_path):
         DancerModel(path)
 
 
-def test_wrong_graph_names_are_a_model_error(tmp_path, random_model_path):
+def test_wrong_graph_names_are_a_model_error(tmp_path, random_model_path, onnx):
     meta = _meta(random_model_path)
     path = tmp_path / "names.onnx"
     onnx.save(_graph_model([("input", ["batch", 69])], [("output", ["batch", 69])], meta), path)
@@ -193,7 +200,7 @@ def test_wrong_graph_names_are_a_model_error(tmp_path, random_model_path):
         DancerModel(path)
 
 
-def test_hidden_sizes_that_do_not_match_the_state_inputs_are_a_model_error(tmp_path, random_model_path):
+def test_hidden_sizes_that_do_not_match_the_state_inputs_are_a_model_error(tmp_path, random_model_path, onnx):
     meta = _meta(random_model_path)
     meta["hidden"] = [256, 128, 32]
     proto = onnx.load(random_model_path)
@@ -206,7 +213,7 @@ def test_hidden_sizes_that_do_not_match_the_state_inputs_are_a_model_error(tmp_p
         DancerModel(path)
 
 
-def test_bad_pose_range_is_a_model_error(tmp_path, random_model_path):
+def test_bad_pose_range_is_a_model_error(tmp_path, random_model_path, onnx):
     meta = _meta(random_model_path)
     meta["pose_min"] = meta["pose_min"][:10]
     path = tmp_path / "pose.onnx"

@@ -146,3 +146,32 @@ def test_every_engine_module_imports_without_torch():
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0 and not run.stdout.strip(), run.stdout + run.stderr[-2000:]
     assert len(ENGINE_MODULES) > 20
+
+
+def _needs_training_stack(name: str) -> bool:
+    """'torch', 'onnx.helper', 'export.onnx', "pytest.importorskip('onnx')" -> True; 'onnxruntime' -> False."""
+    import re
+    return bool(re.search(r"\b(torch|onnx|export)\b(?!runtime)", name))
+
+
+def test_the_training_stack_check_tells_them_apart():
+    assert all(map(_needs_training_stack, ["torch", "onnx.helper", "export.onnx", "pytest.importorskip('onnx')"]))
+    assert not any(map(_needs_training_stack, ["onnxruntime", "engine.model", "numpy"]))
+
+
+def test_engine_tests_need_neither_torch_nor_export_to_be_collected():
+    """tests/engine/ runs on an engine-only install: no module-level import of torch, onnx or export/
+    (a test that compares against torch takes the torch fixtures, which skip without it)."""
+    hits = []
+    for path in sorted((ROOT / "tests" / "engine").glob("test_*.py")):
+        for node in ast.parse(path.read_text()).body:
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Assign) and "importorskip" in ast.unparse(node.value):
+                names = [ast.unparse(node.value)]
+            hits += [f"{path.relative_to(ROOT)}:{node.lineno}: {n}" for n in names
+                     if _needs_training_stack(n)]
+    assert not hits, "\n".join(hits)
