@@ -173,8 +173,8 @@ def check_args(args) -> None:
         raise UsageError(f"--dancers {args.dancers}: must be >= 1")
     if args.threads < 1:
         raise UsageError(f"--threads {args.threads}: must be >= 1")
-    if not 0 <= args.prewarm_ms < MS_PER_S / FPS:
-        raise UsageError(f"--prewarm-ms {args.prewarm_ms}: must be in [0, 33.3)")
+    from engine.loop import check_prewarm_ms
+    check_prewarm_ms(args.prewarm_ms)
     if args.pin_cpu is not None and args.pin_cpu not in os.sched_getaffinity(0):
         raise UsageError(f"--pin-cpu {args.pin_cpu}: not one of this process's CPUs {sorted(os.sched_getaffinity(0))}")
 

@@ -65,8 +65,7 @@ def graph_names(n_layers: int) -> tuple[list[str], list[str]]:
 # --- OSC ------------------------------------------------------------------------------------------
 OSC_PREFIX = "/dancer"  # one dancer; several get OSC_PREFIX/<i>
 ADDR_FRAME, ADDR_POSE, ADDR_JOINT, ADDR_FEATURES = "/frame", "/pose", "/joint/", "/features"  # after the prefix
-ADDR_ERROR = "/dancer/error"  # control replies
-ADDR_STATUS = "/dancer/status"
+ADDR_ERROR, ADDR_STATUS = "/error", "/status"  # control replies, after the prefix (the control messages: engine/control.py)
 DEFAULT_OSC_OUT = "127.0.0.1:9000"  # where frames go
 DEFAULT_OSC_IN = "127.0.0.1:9001"  # where control messages are read (loopback: docs/security.md)
 DEFAULT_VIEW = "127.0.0.1:8030"  # the browser view (`dancer run --view`)

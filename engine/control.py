@@ -32,14 +32,13 @@ import struct
 import time
 from typing import Callable
 
-from engine.contract import DEFAULT_OSC_IN, MODES, OSC_PREFIX
+from engine.contract import ADDR_ERROR, ADDR_STATUS, DEFAULT_OSC_IN, MODES, OSC_PREFIX
 from engine.errors import UsageError
 from engine.osc_out import encode_message, parse_hostport
 
 MAX_PACKETS_PER_TICK = 64
 ERROR_REPLIES_PER_S = 20.0
 MAX_PACKET_BYTES = 65_536
-ERROR_SUFFIX, STATUS_SUFFIX = "/error", "/status"  # reply addresses after the prefix (ADDR_ERROR, ADDR_STATUS)
 
 
 class OscParseError(ValueError):
@@ -198,7 +197,7 @@ CONTROL_TABLE: dict[str, tuple[Callable[[list], tuple], Callable | None]] = {
     "/mode": (_check_mode, lambda engine, mode: engine.set_mode(mode)),
     "/features": (_check_features, lambda engine, *values: engine.set_osc_features(values)),
     "/prime": (_check_index, lambda engine, index: engine.select_prime(index)),
-    STATUS_SUFFIX: (_check_none, None),
+    ADDR_STATUS: (_check_none, None),
 }
 
 
@@ -211,15 +210,15 @@ def handle_message(engine, address: str, args: list, prefix: str = OSC_PREFIX, t
     where = address if tags is None else f"{address} ,{tags}"
     entry = CONTROL_TABLE.get(address[len(prefix):]) if address.startswith(prefix + "/") else None
     if entry is None:
-        return prefix + ERROR_SUFFIX, [f"unknown address {address}"]
+        return prefix + ADDR_ERROR, [f"unknown address {address}"]
     check, handler = entry
     try:
         checked = check(list(args))
         if handler is None:
-            return prefix + STATUS_SUFFIX, list(engine.status())
+            return prefix + ADDR_STATUS, list(engine.status())
         handler(engine, *checked)  # may still refuse a well-formed value (e.g. no such prime)
     except ValueError as exc:
-        return prefix + ERROR_SUFFIX, [f"{where}: {exc}"]
+        return prefix + ADDR_ERROR, [f"{where}: {exc}"]
     return None
 
 
@@ -283,7 +282,7 @@ class ControlPort:
             self.stats["error_replies_dropped"] += 1
             return
         self._tokens -= 1.0
-        self.reply(sender, self.prefix + ERROR_SUFFIX, [text[:200]])
+        self.reply(sender, self.prefix + ADDR_ERROR, [text[:200]])
 
     def poll(self, engine, max_packets: int = MAX_PACKETS_PER_TICK) -> int:
         """Read and handle at most `max_packets` waiting datagrams; returns how many were read."""
@@ -314,7 +313,7 @@ class ControlPort:
             reply = handle_message(engine, address, args, self.prefix, tags)
             if reply is None:
                 continue
-            if reply[0] == self.prefix + ERROR_SUFFIX:
+            if reply[0] == self.prefix + ADDR_ERROR:
                 self._error(sender, reply[1][0])
             else:
                 self.reply(sender, *reply)

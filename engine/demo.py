@@ -19,9 +19,6 @@ import numpy as np
 from engine.contract import DEFAULT_OSC_IN, DEFAULT_OSC_OUT, DEFAULT_VIEW, FPS, JOINT_SHAPE, SAMPLE_RATE
 from engine.errors import UsageError
 
-DEMO_OUT = DEFAULT_OSC_OUT
-DEMO_IN = DEFAULT_OSC_IN
-DEMO_VIEW = DEFAULT_VIEW
 MUSIC = ("slow_75", "house_120")  # first half, second half
 JOIN_FADE_S = 0.05  # seconds of fade either side of the change, so it is a beat change, not a click
 GIF_FPS = 15  # the animation keeps every other frame: half the file, still smooth
@@ -32,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo-out", help="folder for the pictures (default demo-out)")
     parser.add_argument("--model", help="ONNX model (default: the shipped models/default.onnx)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--osc-out", default=DEMO_OUT, metavar="HOST:PORT")
-    parser.add_argument("--view", default=DEMO_VIEW, metavar="HOST:PORT", help=f"live web viewer (default {DEMO_VIEW})")
+    parser.add_argument("--osc-out", default=DEFAULT_OSC_OUT, metavar="HOST:PORT")
+    parser.add_argument("--view", default=DEFAULT_VIEW, metavar="HOST:PORT", help=f"live web viewer (default {DEFAULT_VIEW})")
     parser.add_argument("--no-view", action="store_true", help="do not serve the live web viewer")
 
 
@@ -71,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     music = make_music(args.seconds, args.seed)
     try:
-        control = ControlPort(DEMO_IN)
+        control = ControlPort(DEFAULT_OSC_IN)
     except UsageError:
         control = None  # someone else has the control port: the demo still dances
     recorder = MemoryRecorder()

@@ -61,6 +61,7 @@ TIMING_FRAMES = 4096  # emission / compute times kept for the status and the ben
 PARTS = ("features", "step", "sample", "osc")  # rows of Engine.part_ms
 REALTIME_PRIORITY = 10  # SCHED_FIFO priority for --realtime (1-99; low: above every normal task)
 PREWARM_SPIN_S = 0.0005  # busy wait before the warm-up step (time.sleep overshoots ~0.1 ms)
+PREWARM_MAX_MS = 1e3 / FPS  # ms: the warm-up step runs within the frame period before a deadline
 RESET_BLEND_FRAMES = 9  # frames over which the emitted pose glides from the last good pose after a reset
 
 
@@ -72,9 +73,14 @@ def silence_features(n_features: int = len(FEATURE_NAMES)) -> np.ndarray:
 
 def lock_bones(poses_m: np.ndarray, bone_lengths: np.ndarray) -> np.ndarray:
     """The bone lock: poses_m (B, 66) metres -> (B, 66) float64 metres with every bone at
-    bone_lengths (21,) metres (engine.skeleton.project_to_bones), directions kept."""
+    bone_lengths (21,) metres (engine.skeleton.project_to_bones), directions kept. Rows that are
+    not finite come back as they are, for the bad-output rule to catch."""
     from engine.skeleton import project_to_bones
-    return project_to_bones(np.reshape(poses_m, (-1, *JOINT_SHAPE)), bone_lengths).reshape(-1, POSE_DIM)
+    out = np.array(np.reshape(poses_m, (-1, POSE_DIM)), np.float64)
+    finite = np.isfinite(out).all(axis=1)
+    if finite.any():
+        out[finite] = project_to_bones(out[finite].reshape(-1, *JOINT_SHAPE), bone_lengths).reshape(-1, POSE_DIM)
+    return out
 
 
 class ResetGlide:
@@ -155,6 +161,13 @@ def set_realtime(priority: int = REALTIME_PRIORITY) -> str | None:
     except (AttributeError, OSError) as exc:  # no permission (CAP_SYS_NICE), or not Linux
         return str(exc) or type(exc).__name__
     return None
+
+
+def check_prewarm_ms(value: float) -> None:
+    """UsageError unless 0 <= value < PREWARM_MAX_MS (`--prewarm-ms` of `dancer run` and `dancer bench`)."""
+    if not 0 <= value < PREWARM_MAX_MS:
+        from engine.errors import UsageError
+        raise UsageError(f"--prewarm-ms {value}: must be in [0, {PREWARM_MAX_MS:.1f})")
 
 
 class Prewarmer:
@@ -415,10 +428,7 @@ class Engine:
         on the skeleton -> (B, 66) float64 metres (non-finite rows left as drawn)."""
         units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
         poses = self.model.decode(units)
-        if self.bone_lock:
-            finite = np.isfinite(poses).all(axis=1)
-            poses[finite] = lock_bones(poses[finite], self.model.bone_lengths)
-        return poses
+        return lock_bones(poses, self.model.bone_lengths) if self.bone_lock else poses
 
     def _good(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """poses_m (B, 66) metres -> (good (B,), plausible (B,)): good_poses with this engine's

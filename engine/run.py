@@ -25,7 +25,6 @@ from engine.contract import DEFAULT_OSC_IN, DEFAULT_OSC_OUT, DEFAULT_VIEW, FPS, 
 from engine.errors import UsageError
 
 LOG_S = 5.0  # seconds between log lines when stderr is not a TTY
-MS_PER_S = 1000.0
 
 DEFAULTS = {
     "model": None, "audio": "noise", "device": None, "osc_out": [DEFAULT_OSC_OUT], "osc_in": DEFAULT_OSC_IN,
@@ -117,8 +116,8 @@ def resolve(args: argparse.Namespace) -> dict:
         raise UsageError(f"--threads {out['threads']}: must be >= 1")
     if out["dancers"] < 1:
         raise UsageError(f"--dancers {out['dancers']}: must be >= 1")
-    if not 0 <= out["prewarm_ms"] < MS_PER_S / FPS:
-        raise UsageError(f"--prewarm-ms {out['prewarm_ms']}: must be in [0, 33.3)")
+    from engine.loop import check_prewarm_ms
+    check_prewarm_ms(out["prewarm_ms"])
     if out["up"] not in ("z", "y") or out["units"] not in ("m", "mm"):
         raise UsageError(f"up {out['up']!r} / units {out['units']!r}: choose z|y and m|mm")
     return out

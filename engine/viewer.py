@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.contract import DEFAULT_VIEW, FEATURE_NAMES, MODES, OSC_PREFIX, POSE_DIM
+from engine.contract import ADDR_ERROR, DEFAULT_VIEW, FEATURE_NAMES, MODES, OSC_PREFIX, POSE_DIM
 from engine.errors import UsageError
 
 WEB_DIR = Path(__file__).resolve().parent / "web"
@@ -70,7 +70,6 @@ MAX_MESSAGE_BYTES = 4096  # a control message is a few dozen bytes
 START_TIMEOUT_S = 5.0
 CLOSE_TIMEOUT_S = 0.5  # closing handshake wait per client, so stopping stays well under a second
 MODE_CODES = {mode: float(code) for code, mode in enumerate(MODES)}  # follow 0, generate 1
-PREFIX = OSC_PREFIX
 
 log = logging.getLogger("dancer.viewer")
 
@@ -389,7 +388,7 @@ class Viewer:
             if not isinstance(args, list):
                 raise ValueError("args must be a list")
         except ValueError as exc:
-            self._queue_text(client, json.dumps({"type": "reply", "address": PREFIX + "/error",
+            self._queue_text(client, json.dumps({"type": "reply", "address": OSC_PREFIX + ADDR_ERROR,
                                                  "args": [f"bad control message: {exc}"[:200]]}))
             return
         if len(self._control) == self._control.maxlen:
@@ -403,10 +402,10 @@ def viewer_command(engine, address: str, args: list) -> tuple[tuple[str, list] |
     """One control message from the page through engine.control.handle_message (the OSC port's
     checks and handlers) -> (reply (address, args) or None, whether the engine changed)."""
     from engine.control import handle_message
-    reply = handle_message(engine, address, args, PREFIX)
+    reply = handle_message(engine, address, args, OSC_PREFIX)
     if reply is None:
         return None, True
-    if reply[0] == PREFIX + "/error":
+    if reply[0] == OSC_PREFIX + ADDR_ERROR:
         reply = (reply[0], [reply[1][0][:200]])
     return reply, False
 

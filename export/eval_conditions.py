@@ -18,7 +18,7 @@ CONDITION_LABELS = {"own": "own music", "unseen": "unseen song", "noise": "white
 BEAT_PC_MIN = 0.3  # a tempo-grid beat counts as a music beat where pulse clarity is at least this
 
 
-def stimulus_features(dataset, name: str, n_frames: int) -> np.ndarray:
+def stimulus_features_by_name(dataset, name: str, n_frames: int) -> np.ndarray:
     """Raw aligned features (n_frames, F) of a named stimulus: its wav in the dataset, else synthesised.
     F and the columns are the dataset's loaded feature set (the model's: `dataset.feature_names`)."""
     from engine.audio_io import load_audio
@@ -47,7 +47,7 @@ def unseen_songs(dataset, recordings, n_frames: int) -> tuple[np.ndarray, list[d
     `unseen` stimulus (engine.music), which the report then says is not real music."""
     declared = (dataset.manifest.get("stimuli") or {}).get("unseen") or {}
     if declared.get("audio") and (dataset.path / declared["audio"]).is_file():
-        feats = stimulus_features(dataset, "unseen", n_frames)
+        feats = stimulus_features_by_name(dataset, "unseen", n_frames)
         what = f"declared held-out song {declared['audio']} (manifest stimuli.unseen" + (
             f": {declared['description']})" if declared.get("description") else ")")
         return (np.repeat(feats[None], len(recordings), axis=0),
@@ -65,7 +65,7 @@ def unseen_songs(dataset, recordings, n_frames: int) -> tuple[np.ndarray, list[d
                      "source": f"recording {donor.id}'s song ({donor.audio_path.name}, stimulus {donor.stimulus!r})"})
     else:
         return np.stack(out), info
-    feats = stimulus_features(dataset, "unseen", n_frames)
+    feats = stimulus_features_by_name(dataset, "unseen", n_frames)
     return (np.repeat(feats[None], len(recordings), axis=0),
             [{"recording": r.id, "kind": "synthesised", "stimulus": "unseen",
               "source": "the package's synthesised 'unseen' stimulus (engine.music), not real music: the dataset "
@@ -80,7 +80,7 @@ def condition_features(dataset, recordings, n_frames: int, sources: dict | None 
     out["unseen"], unseen_info = unseen_songs(dataset, recordings, n_frames)
     if sources is not None:
         sources["unseen"] = unseen_info
-    out["noise"] = np.repeat(stimulus_features(dataset, "noise", n_frames)[None], len(recordings), axis=0)
+    out["noise"] = np.repeat(stimulus_features_by_name(dataset, "noise", n_frames)[None], len(recordings), axis=0)
     out["silence"] = np.zeros_like(own)  # engine.features.extract of zeros gives [0, 0, 0] rows
     return out
 

@@ -63,9 +63,8 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
                 nll[:, t + 1] = em.mixture_nll(pi[:nf], mu[:nf], sigma[:nf], targets[:, t + 1])
             mean[:, t + 1] = em.mixture_mean(pi[:nf], mu[:nf])
         draw = sampler.sample(pi[sample_rows], mu[sample_rows], sigma[sample_rows], temperature, sigma_temperature)
-        draw_m = model.decode(draw)  # metres, once: the bone lock and the rule apply here, as in the engine
+        draw_m = lock_bones(model.decode(draw), model.bone_lengths)  # metres, once: as in the engine
         finite = np.isfinite(draw_m).all(axis=1)
-        draw_m[finite] = lock_bones(draw_m[finite], model.bone_lengths)
         draw[finite] = pose_to_unit(draw_m[finite], model.pose_min, model.pose_max)  # what is stored and fed
         follow[:, t + 1] = draw[:n_follow_samples]
         if t + 1 >= P:

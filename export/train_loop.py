@@ -110,7 +110,7 @@ def train(args, feature_names: list[str]) -> int:
     resume_ckpt = load_resume(out) if args.resume else None
     init_ckpt = load_init(args.init) if args.init is not None else None
     windows = prepare_windows(args, dataset, feature_names, resume_ckpt, init_ckpt, log, world)
-    cfg, model = build_model(args, feature_names, windows, resume_ckpt, init_ckpt, log, device)
+    cfg, model = network_for_run(args, feature_names, windows, resume_ckpt, init_ckpt, log, device)
     optimizer = make_optimizer(args, model)
     progress = resume_progress(resume_ckpt, model, optimizer, args.lr)
     log(f"dancer train: preset {cfg.preset}, {count_parameters(model):,} parameters, hidden {list(cfg.hidden)}, "
@@ -178,7 +178,7 @@ def prepare_windows(args, dataset: Dataset, feature_names: list[str], resume_ckp
     return Windows(dataset, norms, train_set, val_set, val_shuffled)
 
 
-def build_model(args, feature_names: list[str], windows: Windows, resume_ckpt: dict | None, init_ckpt: dict | None,
+def network_for_run(args, feature_names: list[str], windows: Windows, resume_ckpt: dict | None, init_ckpt: dict | None,
                 log, device: torch.device) -> tuple[MDRNNConfig, MDRNN]:
     """The network: the preset's (input width following the feature list) with the training set's
     fixed scales, or a resumed or fine-tuned checkpoint's config (and, for --init, its weights)."""
