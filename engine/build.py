@@ -18,7 +18,7 @@ def build_engine(model, *, source=None, seed: int = 0, mode: str = "generate", t
                  sigma_temperature: float = 1.0, prime=None, primes=None, dancers: int = 1,
                  osc_out=None, prefix: str = OSC_PREFIX, joints: bool = True, up: str = "z", units: str = "m",
                  control=None, recorder=None, prewarm_ms: float = 0.0, bone_lock: bool = True,
-                 warm_up: bool = True):
+                 steer: bool = True, warm_up: bool = True):
     """-> engine.loop.Engine, primed (its source not started).
 
     model: a loaded engine.model.DancerModel (engine.model_files.load_model), or any object with its
@@ -28,16 +28,18 @@ def build_engine(model, *, source=None, seed: int = 0, mode: str = "generate", t
     for `/dancer/prime i`, or None. osc_out: [(host, port), ...] frame destinations, or None for
     no OSC; prefix/joints/up/units: the frame encoders' (engine.osc_out.FrameEncoder), one per
     dancer. control: engine.control.ControlPort or None. recorder: append(pose (66,), features
-    (F,)) or None. warm_up: compile the numba kernels first, so the first frames are not late.
+    (F,)) or None. bone_lock, steer: the bone lock and the body keeper (engine.steer), both on by
+    default. warm_up: compile the numba kernels first, so the first frames are not late.
     """
     from engine.loop import Engine
     from engine.osc_out import FrameEncoder, OscSender
     from engine.sampler import MixtureSampler
 
     if warm_up:
-        from engine import features, sampler
+        from engine import features, sampler, steer as keeper
         features.warm_up()
         sampler.warm_up()
+        keeper.warm_up()
     sender = encoders = None
     if osc_out is not None:
         sender = OscSender(list(osc_out))
@@ -46,7 +48,7 @@ def build_engine(model, *, source=None, seed: int = 0, mode: str = "generate", t
     engine = Engine(model, MixtureSampler(seed=seed, batch=dancers), source=source, sender=sender,
                     encoder=encoders, control=control, mode=mode, temperature=temperature,
                     sigma_temperature=sigma_temperature, prime=prime, recorder=recorder, dancers=dancers,
-                    prewarm_ms=prewarm_ms, bone_lock=bone_lock)
+                    prewarm_ms=prewarm_ms, bone_lock=bone_lock, steer=steer)
     if primes:
         from engine.primes import PrimeBank
         engine.set_primes(PrimeBank(engine, primes))

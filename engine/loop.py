@@ -55,6 +55,7 @@ from engine.contract import FEATURE_NAMES, FPS, INPUT_FRAME, JOINT_SHAPE, MODES,
 from engine.normalise import range_margin_m
 from engine.plausibility import plausible
 from engine.sources import BadAudioBlock
+from engine.steer import model_steer
 
 REPORT_S = 0.5  # seconds between status callbacks
 TIMING_FRAMES = 4096  # emission / compute times kept for the status and the bench
@@ -228,10 +229,13 @@ class Engine:
     def __init__(self, model, sampler, source=None, sender=None, encoder=None, control=None,
                  mode: str = "generate", temperature: float = 1.0, sigma_temperature: float = 1.0,
                  prime=None, recorder=None, dancers: int = 1, prewarm_ms: float = 0.0,
-                 bone_lock: bool = True):
+                 bone_lock: bool = True, steer: bool = True):
         # every sampled pose goes back onto the model's skeleton (lock_bones), or a free run's
         # limbs drift off the body within a minute
         self.bone_lock = bool(bone_lock)
+        # and a body shape past the training range is pulled back (engine.steer), or the free run
+        # folds and resets to the prime several times a minute
+        self.steer = model_steer(model, on=steer, bone_lock=self.bone_lock)
         self._range_m = range_bounds_m(model.pose_min, model.pose_max)  # (66,) lo, (66,) hi metres
         if mode not in MODES:
             raise ValueError(f"mode {mode!r}")
@@ -272,7 +276,7 @@ class Engine:
             source.open_features(model.features)
         self.frame = 0  # frames emitted
         self.follow_index = 0
-        self.stats = {"resets": 0, "collapses": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0,
+        self.stats = {"resets": 0, "collapses": 0, "steered": 0, "bad_blocks": 0, "bad_features": 0, "control_resets": 0,
                       "late_wakes": 0}
         self.clock = FrameClock(FPS)
         self.step_ms = np.zeros(TIMING_FRAMES)
@@ -425,10 +429,16 @@ class Engine:
 
     def _draw(self, pi, mu, sigma) -> np.ndarray:
         """One mixture draw per dancer, decoded to metres once and, with the bone lock, put back
-        on the skeleton -> (B, 66) float64 metres (non-finite rows left as drawn)."""
+        on the skeleton, and with the body keeper pulled back into the training set's body shape
+        -> (B, 66) float64 metres (non-finite rows left as drawn)."""
         units = self.sampler.sample(pi, mu, sigma, self.temperature, self.sigma_temperature)
         poses = self.model.decode(units)
-        return lock_bones(poses, self.model.bone_lengths) if self.bone_lock else poses
+        if self.bone_lock:
+            poses = lock_bones(poses, self.model.bone_lengths)
+        if self.steer is not None:
+            poses, steered = self.steer.apply(poses)
+            self.stats["steered"] += int(steered.sum())
+        return poses
 
     def _good(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """poses_m (B, 66) metres -> (good (B,), plausible (B,)): good_poses with this engine's

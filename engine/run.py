@@ -31,11 +31,13 @@ DEFAULTS = {
     "allow": None, "mode": "generate", "prime": None, "temperature": 1.0, "sigma_temperature": 1.0, "seed": 0,
     "seconds": None, "record": None, "no_joints": False, "up": "z", "units": "m", "loop": False, "threads": 1,
     "view": None, "dancers": 1, "prewarm_ms": 0.0, "primes": None, "realtime": False, "no_bone_lock": False,
+    "no_steer": False,
 }
 TYPES = {"model": str, "audio": str, "device": (str, int), "osc_out": list, "osc_in": str, "allow": str,
          "mode": str, "prime": str, "temperature": (int, float), "sigma_temperature": (int, float), "seed": int,
          "seconds": (int, float), "record": str, "no_joints": bool, "up": str, "units": str, "loop": bool,
-         "threads": int, "view": str, "dancers": int, "prewarm_ms": (int, float), "primes": str, "realtime": bool, "no_bone_lock": bool}
+         "threads": int, "view": str, "dancers": int, "prewarm_ms": (int, float), "primes": str, "realtime": bool, "no_bone_lock": bool,
+         "no_steer": bool}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                   "(one bundle per dancer per frame; default 1)")
     a("--no-bone-lock", action="store_true", default=None,
       help="emit the model's raw samples; by default every pose is put back on the model's skeleton")
+    a("--no-steer", action="store_true", default=None,
+      help="leave out the body keeper; by default a pose whose body shape leaves the training range is "
+           "pulled back towards the model's mean shape (engine.steer)")
     a("--prewarm-ms", type=float, help="throwaway step this many ms before each deadline, so the weights are "
                                        "in cache (default 0: off; see `dancer bench`)")
     a("--realtime", action="store_true", default=None,
@@ -148,7 +153,8 @@ def engine_from_options(opts: dict, *, source=None, sender: bool = True, control
                         sigma_temperature=opts["sigma_temperature"], prime=prime, primes=primes,
                         dancers=opts["dancers"], osc_out=outs, prefix=prefix, joints=not opts["no_joints"],
                         up=opts["up"], units=opts["units"], control=port, recorder=recorder,
-                        prewarm_ms=opts["prewarm_ms"], bone_lock=not opts["no_bone_lock"])
+                        prewarm_ms=opts["prewarm_ms"], bone_lock=not opts["no_bone_lock"],
+                        steer=not opts["no_steer"])
 
 
 def status_fields(engine) -> str:

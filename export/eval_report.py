@@ -42,7 +42,7 @@ def _ratio(a, b):
 
 def headline(report: dict) -> dict:
     """The closed-loop summary, per condition, of `generate` mode (what `dancer run` does) under
-    the engine's rules: {condition: {resets_per_min, collapsed_fraction, fid_k, fid_k_ratio,
+    the engine's rules: {condition: {resets_per_min, collapsed_fraction, steered_fraction, fid_k, fid_k_ratio,
     hand_speed_ratio, body_speed_ratio, coupling_ratio: {key: generated r / dataset r},
     beat_align, beat_align_offbeat, stable_runs: "k/n" (the bare model's long free run)}}.
     Ratios are against the recordings (speeds, FID_k of training vs test recordings) and the
@@ -53,6 +53,7 @@ def headline(report: dict) -> dict:
     for c in CONDITIONS:
         g = res[c]["generate"]
         row = {"resets_per_min": spread_mean(g.get("resets_per_min")), "collapsed_fraction": spread_mean(g.get("collapsed_fraction")),
+               "steered_fraction": spread_mean(g.get("steered_fraction")),
                "fid_k": spread_mean(g.get("fid_k")), "fid_k_ratio": _ratio(spread_mean(g.get("fid_k")), spread_mean(ref.get("fid_k"))),
                "hand_speed_ratio": _ratio(spread_mean(g.get("speed_hands_mps")), spread_mean(ref.get("speed_hands_mps"))),
                "body_speed_ratio": _ratio(spread_mean(g.get("speed_body_mps")), spread_mean(ref.get("speed_body_mps"))),
@@ -148,6 +149,14 @@ def findings(report: dict) -> list[str]:
         lines.append("Generate mode runs under the live engine's bad-output rule (state and pose back to the prime "
                      "snapshot when a draw leaves the range or its body shape leaves the training set's): resets per minute " +
                      ", ".join(f"{CONDITION_LABELS[c]} {v:.1f}" for c, v in resets.items() if v is not None) + ".")
+    steered = {c: spread_mean(res[c]["generate"].get("steered_fraction")) for c in CONDITIONS}
+    if report["settings"].get("steer") and steered["own"] is not None:
+        lines.append("The engine's body keeper (engine.steer) pulled the body shape back into the training range on "
+                     "this fraction of generated frames: " +
+                     ", ".join(f"{CONDITION_LABELS[c]} {v:.2f}" for c, v in steered.items() if v is not None) +
+                     " (how often the model alone would drift out of it).")
+    elif not report["settings"].get("steer", True):
+        lines.append("Measured without the engine's body keeper (--no-steer): the model under the reset rule alone.")
     st = report.get("stability")
     if st:
         bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
@@ -167,7 +176,8 @@ def report_markdown(report: dict) -> str:
     res, st = report["conditions"], report["settings"]
     lines = [f"# dancer evaluate: {Path(report['model']).name} on {report['dataset_id']}", "",
              f"Test recordings {', '.join(st['recordings'])} ({st['seconds']:g} s each), {st['seeds']} seeds, "
-             f"prime {st['prime_s']:g} s, temperature {st['temperature']:g}, sigma temperature {st['sigma_temperature']:g}. "
+             f"prime {st['prime_s']:g} s, temperature {st['temperature']:g}, sigma temperature {st['sigma_temperature']:g}, "
+             f"body keeper {'on' if st.get('steer') else 'off'}. "
              f"Values are mean ± std over recordings × seeds (NLL: over recordings; follow-mode NLL has no seed).", "",
              "## Findings", ""]
     lines += [f"- {f}" for f in report["findings"]] + [""]
@@ -233,6 +243,7 @@ def headline_markdown(report: dict) -> list[str]:
 
     rows = [("resets per minute", lambda h: num(h["resets_per_min"])),
             ("collapsed fraction", lambda h: num(h["collapsed_fraction"], 3)),
+            ("steered fraction (body keeper)", lambda h: num(h.get("steered_fraction"), 3)),
             ("FID_k (× recordings')", lambda h: "–" if h["fid_k"] is None else
              f"{h['fid_k']:.1f} (×{h['fid_k_ratio']:.1f})" if h["fid_k_ratio"] is not None else f"{h['fid_k']:.1f}"),
             ("hand speed ÷ recordings'", lambda h: num(h["hand_speed_ratio"])),

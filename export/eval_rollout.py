@@ -20,7 +20,7 @@ from export.eval_conditions import CONDITIONS
 def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prime: np.ndarray,
                        samples: int, targets: np.ndarray | None, seed: int, temperature: float,
                        sigma_temperature: float, desc: str = "rollout", progress: bool = True,
-                       guard: bool = True) -> dict:
+                       guard: bool = True, steer=None) -> dict:
     """Follow and generate rows in one batch, one `model.step` per frame.
 
     guard: the generate rows follow the live engine's bad-output rule (engine/loop.py): a draw that
@@ -29,6 +29,8 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
     rule also in `collapses`), and `generate` holds what the engine
     would emit (the ResetGlide from the last good pose), not the snapped poses it feeds back.
     guard=False is the bare model, for the stability measure.
+    steer: the engine's body keeper (engine.steer.BodySteer) applied to every draw after the bone
+    lock, as the engine does, or None (off); `steered` (Ng,) counts the generate rows' steered frames.
 
     follow_frames (Nf, T, 66+F) model inputs; each follow row's prediction is sampled `samples` times.
     gen_features (Ng, T, F) normalised features; gen_prime (Ng, P, 66) units fed before free running.
@@ -64,6 +66,10 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
             mean[:, t + 1] = em.mixture_mean(pi[:nf], mu[:nf])
         draw = sampler.sample(pi[sample_rows], mu[sample_rows], sigma[sample_rows], temperature, sigma_temperature)
         draw_m = lock_bones(model.decode(draw), model.bone_lengths)  # metres, once: as in the engine
+        if steer is not None:
+            draw_m, steered = steer.apply(draw_m)
+            if t + 1 >= P:
+                out["steered"] += steered[n_follow_samples:]
         finite = np.isfinite(draw_m).all(axis=1)
         draw[finite] = pose_to_unit(draw_m[finite], model.pose_min, model.pose_max)  # what is stored and fed
         follow[:, t + 1] = draw[:n_follow_samples]
@@ -92,7 +98,7 @@ def _empty_outputs(follow_frames: np.ndarray, gen_prime: np.ndarray, samples: in
     gen = np.zeros((ng, T, n_dim), np.float32)
     gen[:, :P] = gen_prime[:, :T]
     return {"nll": np.full((nf, T), np.nan), "mean": mean, "follow": follow, "generate": gen,
-            "resets": np.zeros(ng, np.int64), "collapses": np.zeros(ng, np.int64)}
+            "resets": np.zeros(ng, np.int64), "collapses": np.zeros(ng, np.int64), "steered": np.zeros(ng, np.int64)}
 
 
 class EngineResetRule:

@@ -132,6 +132,7 @@ def condition_scores(run: dict, motions: dict, mean_m: np.ndarray, real: np.ndar
                 minutes = (T - prime) / FPS / 60
                 entry["resets_per_min"] = em.spread(run["resets"].reshape(C, R, S)[ci].reshape(-1) / minutes)
                 entry["collapsed_fraction"] = em.spread(run["collapses"].reshape(C, R, S)[ci].reshape(-1) / (T - prime))
+                entry["steered_fraction"] = em.spread(run["steered"].reshape(C, R, S)[ci].reshape(-1) / (T - prime))
             if mode == "follow":
                 entry.update(follow_likelihood(nll, ci, mean_m[ci], real, start, log_jac))
             results[c][mode] = entry

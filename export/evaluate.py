@@ -54,9 +54,12 @@ BASE_SEED = 0
 
 def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, seeds: int = DEFAULT_SEEDS, *,
              stability_s: float = STABILITY_S, temperature: float = 1.0, sigma_temperature: float = 1.0,
-             metrics_path: str | None = None, seed: int = BASE_SEED, progress: bool = True) -> dict:
-    """Run the experiment, write the report into out_dir and return report.json's content."""
+             metrics_path: str | None = None, seed: int = BASE_SEED, progress: bool = True, steer: bool = True) -> dict:
+    """Run the experiment, write the report into out_dir and return report.json's content.
+    steer: generate and follow draws go through the engine's body keeper (engine.steer), as
+    `dancer run` does; False measures the model under the reset rule alone."""
     from engine.model import DancerModel
+    from engine.steer import model_steer
     from export.dataset import load_dataset
 
     check_settings(seconds, seeds, stability_s, temperature, sigma_temperature)
@@ -83,7 +86,8 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
     run = rollout_conditions(model, frames.reshape(C * R, T, -1),
                              np.repeat(frames[..., POSE_DIM:].reshape(C * R, T, -1), S, axis=0),
                              np.repeat(np.tile(units[:, :P], (C, 1, 1)), S, axis=0), S, np.tile(units, (C, 1, 1)),
-                             seed, temperature, sigma_temperature, desc="priming", progress=progress)
+                             seed, temperature, sigma_temperature, desc="priming", progress=progress,
+                             steer=model_steer(model, on=steer))
     t_rollout = time.monotonic() - t_start
 
     def metres(u):  # (..., 66) units -> (..., 22, 3) metres
@@ -97,10 +101,16 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
                               temperature, sigma_temperature, scores["reference"]["speed_body_mps"]["mean"], progress) \
         if stability_s > 0 else None
     report = {**describe_run(model, model_path, dataset, test, unseen_from, T / FPS, S, temperature,
-                             sigma_temperature, seed, scores["log_jacobian_m"]),
+                             sigma_temperature, seed, scores["log_jacobian_m"], steer),
               "couplings": scores["couplings"], "reference": scores["reference"], "baselines": scores["baselines"],
               "conditions": scores["conditions"], "stability": stability, "timing_s": {"rollout": t_rollout}}
     return write_report(report, out, model, model_path, metrics_path, real, motions, stability, t_start)
+
+
+def model_has_steer(model) -> bool:
+    """Whether the engine's body keeper can act for this model (it needs body_range and a prime)."""
+    from engine.steer import model_steer
+    return model_steer(model) is not None
 
 
 def check_settings(seconds, seeds, stability_s: float, temperature: float, sigma_temperature: float) -> None:
@@ -137,7 +147,7 @@ def score(model, dataset, test, run: dict, motions: dict, mean_m: np.ndarray, re
 
 
 def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seconds: float, seeds: int,
-                 temperature: float, sigma_temperature: float, seed: int, log_jac: float) -> dict:
+                 temperature: float, sigma_temperature: float, seed: int, log_jac: float, steer: bool = True) -> dict:
     """report.json's first keys: which model on which data, and every setting of the experiment."""
     return {
         "model": str(model_path), "data": str(dataset.path), "dataset_id": dataset.id,
@@ -147,6 +157,7 @@ def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seco
                      "unseen_song": unseen_from["unseen"],
                      "stimuli": [r.stimulus for r in test], "prime_s": PRIME_S, "score_from_s": SCORE_FROM_S,
                      "temperature": temperature, "sigma_temperature": sigma_temperature, "base_seed": seed,
+                     "steer": bool(steer and model_has_steer(model)),
                      "beat_align": {"definition": "AIST++ / Bailando: mean over music beats of exp(-d^2 / 2 sigma^2), "
                                     "d = distance to the nearest local minimum of the smoothed mean joint speed",
                                     "sigma_s": em.BEAT_SIGMA_S, "smooth_s": em.BEAT_SMOOTH_S,
@@ -190,12 +201,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma-temperature", type=float, default=1.0, help="spread temperature")
     parser.add_argument("--metrics", default=None, help="training metrics.csv for the learning curves")
     parser.add_argument("--seed", type=int, default=BASE_SEED, help="base seed of the samplers")
+    parser.add_argument("--no-steer", action="store_true",
+                        help="leave out the engine's body keeper (engine.steer): the model under the reset rule alone")
 
 
 def main(args: argparse.Namespace) -> int:
     report = evaluate(args.model, args.data, args.out, args.seconds, args.seeds, stability_s=args.stability_seconds,
                       temperature=args.temperature, sigma_temperature=args.sigma_temperature,
-                      metrics_path=args.metrics, seed=args.seed, progress=True)
+                      metrics_path=args.metrics, seed=args.seed, progress=True, steer=not args.no_steer)
     print(f"wrote {Path(args.out) / 'report.md'} and report.json in {report['timing_s']['total']:.0f} s")
     for line in report["findings"]:
         print(f"  - {line}")

@@ -52,7 +52,6 @@ import sys
 
 import torch
 
-from engine.contract import FEATURE_NAMES
 from engine.errors import UsageError
 from export.autocondition import parse_auto_condition
 from export.model import PRESETS
@@ -62,9 +61,10 @@ from export.train_loop import train
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder (manifest.json, motion/, audio/)")
     parser.add_argument("--preset", default="small", help=f"model size: {', '.join(PRESETS)} (default small)")
-    parser.add_argument("--features", default=",".join(FEATURE_NAMES), metavar="NAME,NAME,...",
+    parser.add_argument("--features", default=None, metavar="NAME,NAME,...",
                         help="the audio features the model hears, in order (default pulse_clarity,flux_low,"
-                             "flux_high; the beat: add beat_sin,beat_cos); written into the model's metadata")
+                             "flux_high, or with --init/--resume the checkpoint's; the beat: add beat_sin,"
+                             "beat_cos); written into the model's metadata")
     parser.add_argument("--out", required=True, help="run folder for checkpoints, metrics and plots")
     parser.add_argument("--epochs", type=int, default=30, help="most epochs to run (default 30)")
     parser.add_argument("--patience", type=int, default=10,
@@ -168,7 +168,8 @@ def main(args: argparse.Namespace) -> int:
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
     try:
         _check_args(args)
-        return train(args, _feature_names(getattr(args, "features", ",".join(FEATURE_NAMES))))
+        text = getattr(args, "features", None)
+        return train(args, _feature_names(text) if text is not None else None)
     finally:
         torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(deterministic)

@@ -92,8 +92,9 @@ class Recipe:
     gen_loss: str  # how GEN frames are scored: "nll" or "mse"
 
 
-def train(args, feature_names: list[str]) -> int:
-    """Run `dancer train` with checked arguments; -> exit status (0, or 1 on a non-finite loss)."""
+def train(args, feature_names: list[str] | None) -> int:
+    """Run `dancer train` with checked arguments; -> exit status (0, or 1 on a non-finite loss).
+    feature_names: --features as given, None for the default (the checkpoint's with --init/--resume)."""
     out = Path(args.out)
     if args.resume and not (out / "last.pt").is_file():
         raise UsageError(f"--resume: {out / 'last.pt'} does not exist")
@@ -104,11 +105,12 @@ def train(args, feature_names: list[str]) -> int:
     log = print if rank == 0 else (lambda *a, **k: None)
     make_deterministic(args.threads, args.seed)
 
+    resume_ckpt = load_resume(out) if args.resume else None
+    init_ckpt = load_init(args.init) if args.init is not None else None
+    feature_names = features_for_run(feature_names, resume_ckpt if resume_ckpt is not None else init_ckpt)
     dataset = _load_dataset_once(args.data, feature_names, rank, world)
     if not dataset.split("val"):
         raise UsageError(f"{dataset.path / MANIFEST_NAME}: no recordings with split 'val'")
-    resume_ckpt = load_resume(out) if args.resume else None
-    init_ckpt = load_init(args.init) if args.init is not None else None
     windows = prepare_windows(args, dataset, feature_names, resume_ckpt, init_ckpt, log, world)
     cfg, model = network_for_run(args, feature_names, windows, resume_ckpt, init_ckpt, log, device)
     optimizer = make_optimizer(args, model)
@@ -127,6 +129,15 @@ def train(args, feature_names: list[str]) -> int:
     if world > 1:
         torch.distributed.destroy_process_group()
     return status
+
+
+def features_for_run(asked: list[str] | None, source: dict | None) -> list[str]:
+    """The features this run's network hears: a checkpoint's own (a network's input width is fixed),
+    --features where given and it agrees, else the paper's three. UsageError when they disagree."""
+    own = list(source.get("features", FEATURE_NAMES)) if source is not None else None
+    if own is not None and asked is not None and asked != own:
+        raise UsageError(f"--features {','.join(asked)}: the checkpoint was trained on {','.join(own)}")
+    return own or asked or list(FEATURE_NAMES)
 
 
 def make_deterministic(threads: int, seed: int) -> None:
@@ -185,9 +196,6 @@ def network_for_run(args, feature_names: list[str], windows: Windows, resume_ckp
     out = Path(args.out)
     source = resume_ckpt if resume_ckpt is not None else init_ckpt
     cfg = MDRNNConfig(**source["config"]) if source is not None else PRESETS[args.preset]
-    if source is not None and list(source.get("features", FEATURE_NAMES)) != feature_names:
-        raise UsageError(f"--features {','.join(feature_names)}: the checkpoint was trained on "
-                         f"{','.join(source.get('features', FEATURE_NAMES))}")
     if source is None:  # the input width follows the feature list (POSE_DIM pose values + F features)
         cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names)})
     cfg = MDRNNConfig(**{**asdict(cfg), "dropout": float(args.dropout)})  # a training setting: this run's

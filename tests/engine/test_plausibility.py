@@ -91,7 +91,7 @@ def test_the_engine_resets_a_collapsing_dancer_and_never_feeds_back_a_collapsed_
     from engine.sampler import MixtureSampler
 
     feats = np.array([0.5, 0.02, 0.005])
-    eng = Engine(narrow_model, MixtureSampler(seed=0), sigma_temperature=0.05)
+    eng = Engine(narrow_model, MixtureSampler(seed=0), sigma_temperature=0.05, steer=False)  # the rule alone
     fed = []
     for _ in range(150):
         eng.step(feats)
@@ -102,4 +102,24 @@ def test_the_engine_resets_a_collapsing_dancer_and_never_feeds_back_a_collapsed_
     plain = Engine(DancerModel(random_model_path), MixtureSampler(seed=0), sigma_temperature=0.05)
     for _ in range(150):
         plain.step(feats)
-    assert plain.stats["collapses"] == 0
+    assert plain.stats["collapses"] == 0 and plain.steer is None  # and the body keeper has no range to keep
+
+
+def test_the_body_keeper_holds_the_dancer_in_the_training_shapes_with_fewer_resets(narrow_model):
+    """The same random model and seed with and without engine.steer: the keeper steers drawn poses
+    back, so the dancer is reset less often; what is fed back stays plausible either way."""
+    from engine.loop import Engine
+    from engine.sampler import MixtureSampler
+
+    feats = np.array([0.5, 0.02, 0.005])
+    runs = {}
+    for steer in (False, True):
+        eng = Engine(narrow_model, MixtureSampler(seed=0), sigma_temperature=0.05, steer=steer)
+        fed = []
+        for _ in range(150):
+            eng.step(feats)
+            fed.append(eng.model_poses.copy())
+        assert pl.plausible(np.concatenate(fed), narrow_model.body_bounds).all()
+        runs[steer] = eng.stats
+    assert runs[False]["steered"] == 0 and runs[True]["steered"] > 0
+    assert runs[True]["resets"] < runs[False]["resets"]

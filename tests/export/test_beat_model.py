@@ -118,3 +118,24 @@ def test_unknown_features_are_a_usage_error_at_train_and_at_start_up(beat_run, t
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "unknown feature(s) 'tempo_magic'" in lines[0], r.stderr
+
+
+def test_fine_tuning_starts_from_an_exported_five_feature_model(beat_run, tmp_path, capsys):
+    """`--init beat.onnx` rebuilds a 71-input network (not the preset's 69) and hears the model's
+    features without being told; asking for other features than the model's is a usage error."""
+    from export.onnx_import import checkpoint_from_onnx
+
+    root, out, onnx_path = beat_run
+    rebuilt = checkpoint_from_onnx(onnx_path)
+    assert rebuilt["config"]["n_inputs"] == 66 + 5 and rebuilt["features"] == list(F.ALL_FEATURE_NAMES)
+    trained = torch.load(out / "best.pt", map_location="cpu", weights_only=True)["model"]
+    for k, v in trained.items():
+        torch.testing.assert_close(rebuilt["model"][k].float(), v.float(), atol=1e-6, rtol=0)
+    capsys.readouterr()
+    assert train_run(root, tmp_path / "ft", "--epochs", "1", "--init", str(onnx_path)) == 0
+    assert "fine-tuning" in capsys.readouterr().out
+    assert torch.load(tmp_path / "ft/best.pt", weights_only=True)["features"] == list(F.ALL_FEATURE_NAMES)
+    assert train_run(root, tmp_path / "ft2", "--epochs", "1", "--init", str(onnx_path), "--features", FIVE) == 0
+    three = ",".join(F.FEATURE_NAMES)
+    assert train_run(root, tmp_path / "ft3", "--epochs", "1", "--init", str(onnx_path), "--features", three) == 2
+    assert f"trained on {FIVE}" in capsys.readouterr().err

@@ -1,0 +1,131 @@
+"""The body keeper: a sampled pose whose body shape has left the training set's range is pulled
+back towards the model's average shape before it goes out and is fed back.
+
+A free-running next-pose model has no restoring force: trained on true histories only, it never
+saw its own drift, so once a knee bends or a hand comes in a little further than any training
+pose, the next poses continue from there (measured on the shipped model: the bare model's ankles
+come 0.6 m closer to the pelvis within 10-20 s, a fold the body-plausibility rule then catches and
+answers with a reset to the prime, 6-10 times a minute, each one a jump that also loses the beat).
+The keeper acts earlier and softer, on the body measures of engine.plausibility (head, hands and
+ankles to the root, torso uprightness): where a measure is past the training set's own range
+(`body_range`, no margin) by `depth`, the pose's root-relative joint positions are blended towards
+the model's mean shape by
+
+    beta = min(STEER_GAIN * depth, 1)        depth in metres (cosine units for uprightness)
+
+and put back on the skeleton. Poses inside the training range are untouched; the root (where the
+dancer is) is kept. Because the model's means are relative to the pose it is fed, it continues
+from the kept pose: the dance goes on instead of restarting.
+
+Used by the live engine (every sampled pose, both modes) and by `dancer evaluate` (which reports
+the fraction of frames it touched, "steered"); `--no-steer` turns it off to see the model alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from engine.contract import JOINT_SHAPE, POSE_DIM
+from engine.plausibility import DISTANCE_JOINTS, check_body_range
+from engine.skeleton import INDEX, project_to_bones
+
+# Blend fraction per metre past the training range: the whole way back at 1 cm. Chosen by
+# measurement on the shipped model (dancer evaluate, 2 test songs x 5 seeds): gain 10, 30, 100,
+# 1000 gave FID_k 2.9x, 2.3x, 1.8x, 2.6x the recordings' and hand speed 0.64, 0.60, 0.65, 0.53x;
+# a keeper that starts half-way into the rule's margin instead touches 2 % of frames but lets the
+# dance into shapes the data never held (FID_k 87x).
+STEER_GAIN = 100.0
+_ROOT = INDEX["root"]
+_MEASURE_JOINTS = np.array([INDEX[name] for name in DISTANCE_JOINTS], np.int64)  # plausibility's order
+
+
+@njit(cache=True)
+def _blend_kernel(p, lo, hi, gain, joints, root, neck, beta):
+    """engine.plausibility.body_measures and the blend fraction in one pass per pose (a frame's
+    numpy calls on a (1, 66) array cost more than the arithmetic): p (B, 66) -> beta (B,)."""
+    n_dist = joints.shape[0]
+    for b in range(p.shape[0]):
+        finite = True
+        for k in range(p.shape[1]):
+            if not np.isfinite(p[b, k]):
+                finite = False
+        if not finite:
+            beta[b] = 0.0
+            continue
+        rx, ry, rz = p[b, 3 * root], p[b, 3 * root + 1], p[b, 3 * root + 2]
+        depth = 0.0
+        for i in range(n_dist + 1):
+            if i < n_dist:
+                j = joints[i]
+                dx, dy, dz = p[b, 3 * j] - rx, p[b, 3 * j + 1] - ry, p[b, 3 * j + 2] - rz
+                m = np.sqrt(dx * dx + dy * dy + dz * dz)
+            else:  # torso uprightness: cos of the root-to-neck line against +Z
+                dx, dy, dz = p[b, 3 * neck] - rx, p[b, 3 * neck + 1] - ry, p[b, 3 * neck + 2] - rz
+                m = dz / max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+            depth = max(depth, lo[i] - m, m - hi[i])
+        beta[b] = min(gain * depth, 1.0)
+
+
+class BodySteer:
+    """body_range: the model's (engine.plausibility.fit_body_range dict). mean_shape: (22, 3)
+    metres, root-relative: where a pose is pulled. bone_lengths: (21,) metres to re-lock the
+    blended poses onto (None: not re-locked). gain: STEER_GAIN."""
+
+    def __init__(self, body_range: dict, mean_shape: np.ndarray, bone_lengths: np.ndarray | None = None,
+                 gain: float = STEER_GAIN):
+        check_body_range(body_range)
+        self.lo = np.asarray(body_range["lo"], np.float64)
+        self.hi = np.asarray(body_range["hi"], np.float64)
+        self.mean_shape = np.asarray(mean_shape, np.float64).reshape(JOINT_SHAPE)
+        self.bone_lengths = bone_lengths
+        self.gain = float(gain)
+
+    def blend(self, poses_m: np.ndarray) -> np.ndarray:
+        """poses_m (B, 66) metres -> beta (B,) in [0, 1]: how far each pose is pulled (0: inside the
+        training range, or not finite, left to the bad-output rule)."""
+        p = np.ascontiguousarray(np.asarray(poses_m, np.float64).reshape(-1, POSE_DIM))
+        beta = np.empty(len(p))
+        _blend_kernel(p, self.lo, self.hi, self.gain, _MEASURE_JOINTS, _ROOT, INDEX["neck"], beta)
+        return beta
+
+    def apply(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """poses_m (B, 66) metres -> (poses (B, 66) float64 metres, steered (B,) bool). Rows with
+        beta 0 come back unchanged (bit for bit)."""
+        out = np.array(np.reshape(poses_m, (-1, POSE_DIM)), np.float64)
+        beta = self.blend(out)
+        steered = beta > 0
+        if steered.any():
+            p = out[steered].reshape(-1, *JOINT_SHAPE)
+            root = p[:, _ROOT:_ROOT + 1]
+            b = beta[steered, None, None]
+            p = root + (1.0 - b) * (p - root) + b * self.mean_shape
+            if self.bone_lengths is not None:  # the bone lock (engine.loop.lock_bones); rows are finite here
+                p = project_to_bones(p, self.bone_lengths)
+            out[steered] = p.reshape(-1, POSE_DIM)
+        return out, steered
+
+
+def mean_shape(poses_m: np.ndarray) -> np.ndarray:
+    """poses (T, 66) or (T, 22, 3) metres -> (22, 3): the mean root-relative joint positions."""
+    p = np.asarray(poses_m, np.float64).reshape(-1, *JOINT_SHAPE)
+    return (p - p[:, _ROOT:_ROOT + 1]).mean(axis=0)
+
+
+def model_steer(model, on: bool = True, bone_lock: bool = True) -> BodySteer | None:
+    """The keeper for a loaded model (engine.model.DancerModel or its interface): its body_range,
+    the mean shape of its prime, its skeleton (bone_lock False: steered poses are not re-locked).
+    None when off or when the model has no body_range (exported before the plausibility rule) or
+    no prime."""
+    body_range = getattr(model, "body_range", None)
+    prime = getattr(model, "prime_poses", None)
+    if not on or body_range is None or prime is None:
+        return None
+    return BodySteer(body_range, mean_shape(prime), getattr(model, "bone_lengths", None) if bone_lock else None)
+
+
+def warm_up() -> None:
+    """Compile (or load from NUMBA_CACHE_DIR) the kernel before the first real frame."""
+    beta = np.empty(1)
+    _blend_kernel(np.zeros((1, POSE_DIM)), np.zeros(6), np.ones(6), STEER_GAIN, _MEASURE_JOINTS, _ROOT,
+                  INDEX["neck"], beta)
