@@ -51,10 +51,14 @@ def body_measures(poses: np.ndarray) -> np.ndarray:
 
 
 def fit_body_range(poses: np.ndarray) -> dict:
-    """poses (T, 66) or (T, 22, 3) metres, finite -> {"names", "lo", "hi"}: the raw training range
-    of each measure (JSON-able; the margin is applied by `limits`, so it stays one rule)."""
-    m = body_measures(poses).reshape(-1, len(BODY_MEASURES))
-    return {"names": list(BODY_MEASURES), "lo": m.min(axis=0).tolist(), "hi": m.max(axis=0).tolist()}
+    """poses (T, 66) or (T, 22, 3) metres, finite -> {"names", "lo", "hi", "mean_shape"}: the raw
+    training range of each measure (JSON-able; the margin is applied by `limits`, so it stays one
+    rule) and the training poses' mean root-relative shape (66 floats, where engine.steer pulls)."""
+    p = np.asarray(poses, np.float64).reshape(-1, *JOINT_SHAPE)
+    m = body_measures(p)
+    shape = (p - p[:, INDEX["root"]:INDEX["root"] + 1]).mean(axis=0)
+    return {"names": list(BODY_MEASURES), "lo": m.min(axis=0).tolist(), "hi": m.max(axis=0).tolist(),
+            "mean_shape": shape.reshape(POSE_DIM).tolist()}
 
 
 def check_body_range(body_range) -> None:
@@ -67,6 +71,10 @@ def check_body_range(body_range) -> None:
         raise ValueError(f"body_range lo and hi must be {len(BODY_MEASURES)} finite numbers each")
     if np.any(hi < lo):
         raise ValueError("body_range hi is below lo somewhere")
+    if "mean_shape" in body_range:  # optional: models exported before it pull towards their prime's
+        shape = np.asarray(body_range["mean_shape"], np.float64)
+        if shape.shape != (POSE_DIM,) or not np.isfinite(shape).all():
+            raise ValueError(f"body_range mean_shape must be {POSE_DIM} finite numbers")
 
 
 def limits(body_range: dict) -> tuple[np.ndarray, np.ndarray]:

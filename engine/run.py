@@ -71,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="emit the model's raw samples; by default every pose is put back on the model's skeleton")
     a("--no-steer", action="store_true", default=None,
       help="leave out the body keeper; by default a pose whose body shape leaves the training range is "
-           "pulled back towards the model's mean shape (engine.steer)")
+           "pulled back towards the training set's mean shape (engine.steer)")
     a("--prewarm-ms", type=float, help="throwaway step this many ms before each deadline, so the weights are "
                                        "in cache (default 0: off; see `dancer bench`)")
     a("--realtime", action="store_true", default=None,
@@ -165,7 +165,7 @@ def status_fields(engine) -> str:
     src = getattr(engine.source, "stats", {})
     return (f"frame={engine.frame} fps={engine.fps():.1f} step_ms={step.mean():.2f} step_ms_max={step.max():.2f} "
             f"pulse={f[0]:.3f} flux_low={f[1]:.3g} flux_high={f[2]:.3g} overruns={engine.clock.overruns} "
-            f"mode={engine.mode} paused={int(engine.paused)} resets={stats['resets']} "
+            f"mode={engine.mode} paused={int(engine.paused)} resets={stats['resets']} steered={stats['steered']} "
             f"audio_overflows={src.get('overflows', 0)} audio_lost={src.get('lost', 0)} "
             f"audio_reopens={src.get('reopens', 0)} send_refused={engine.sender.stats['refused'] if engine.sender else 0}")
 

@@ -9,7 +9,7 @@ answers with a reset to the prime, 6-10 times a minute, each one a jump that als
 The keeper acts earlier and softer, on the body measures of engine.plausibility (head, hands and
 ankles to the root, torso uprightness): where a measure is past the training set's own range
 (`body_range`, no margin) by `depth`, the pose's root-relative joint positions are blended towards
-the model's mean shape by
+the training set's mean shape (`body_range["mean_shape"]`) by
 
     beta = min(STEER_GAIN * depth, 1)        depth in metres (cosine units for uprightness)
 
@@ -31,10 +31,13 @@ from engine.plausibility import DISTANCE_JOINTS, check_body_range
 from engine.skeleton import INDEX, project_to_bones
 
 # Blend fraction per metre past the training range: the whole way back at 1 cm. Chosen by
-# measurement on the shipped model (dancer evaluate, 2 test songs x 5 seeds): gain 10, 30, 100,
-# 1000 gave FID_k 2.9x, 2.3x, 1.8x, 2.6x the recordings' and hand speed 0.64, 0.60, 0.65, 0.53x;
-# a keeper that starts half-way into the rule's margin instead touches 2 % of frames but lets the
-# dance into shapes the data never held (FID_k 87x).
+# measurement on the shipped model (dancer evaluate, 2 test songs x 5 seeds, pulled towards its
+# prime's mean shape): gain 10, 30, 100, 1000 gave FID_k 2.9x, 2.3x, 1.8x, 2.6x the recordings'.
+# A keeper that starts later (half-way into the rule's margin, or 1-3 cm past the range) touches
+# fewer frames but lets the dance into shapes the data never held (FID_k 4-87x); pulling only the
+# limb whose measure broke leaves the coordinate-range resets (0.7-1.7 a minute). Towards the
+# training set's mean shape instead of the prime's (one calm 10 s recording) the speeds come to the
+# recordings' (hand 1.0x instead of 0.65x) at FID_k 2.7-3.4x; models/default.md has the table.
 STEER_GAIN = 100.0
 _ROOT = INDEX["root"]
 _MEASURE_JOINTS = np.array([INDEX[name] for name in DISTANCE_JOINTS], np.int64)  # plausibility's order
@@ -114,14 +117,19 @@ def mean_shape(poses_m: np.ndarray) -> np.ndarray:
 
 def model_steer(model, on: bool = True, bone_lock: bool = True) -> BodySteer | None:
     """The keeper for a loaded model (engine.model.DancerModel or its interface): its body_range,
-    the mean shape of its prime, its skeleton (bone_lock False: steered poses are not re-locked).
-    None when off or when the model has no body_range (exported before the plausibility rule) or
-    no prime."""
+    the training set's mean shape stored with it (body_range["mean_shape"]; a model exported before
+    that: its prime's), its skeleton (bone_lock False: steered poses are not re-locked). None when
+    off or when the model has no body_range (exported before the plausibility rule)."""
     body_range = getattr(model, "body_range", None)
-    prime = getattr(model, "prime_poses", None)
-    if not on or body_range is None or prime is None:
+    if not on or body_range is None:
         return None
-    return BodySteer(body_range, mean_shape(prime), getattr(model, "bone_lengths", None) if bone_lock else None)
+    if "mean_shape" in body_range:
+        shape = np.asarray(body_range["mean_shape"], np.float64).reshape(JOINT_SHAPE)
+    elif getattr(model, "prime_poses", None) is not None:
+        shape = mean_shape(model.prime_poses)
+    else:
+        return None
+    return BodySteer(body_range, shape, getattr(model, "bone_lengths", None) if bone_lock else None)
 
 
 def warm_up() -> None:

@@ -3,7 +3,8 @@ frames whose input pose is the truth alternate with GEN frames whose input pose 
 prediction from the previous frame, so the model learns to recover from its own errors and must use
 the audio to know where the dance goes. `--auto-condition-warmup E` ramps GEN from 0 to its value
 linearly over the first E epochs' worth of updates; `--auto-condition-loss mse` scores GEN frames by
-the squared error of the mixture mean (`closed_loop_loss`).
+the squared error of the mixture mean (`closed_loop_loss`), `nll-held` by the NLL with the spreads
+held (`held_spread_loss`).
 """
 
 from __future__ import annotations
@@ -99,6 +100,18 @@ def closed_loop_loss(pi_logits, mu, sigma, target, gen: torch.Tensor, scale: tor
     mean = (w * mu[:, gen]).sum(-2)
     mse_sum = 0.5 * (((mean - target[:, gen]) / scale) ** 2).sum()
     return nll_sum + mse_sum, n_gt + int(gen.sum()) * target.shape[0]
+
+
+def held_spread_loss(pi_logits, mu, sigma, target, gen: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """(summed loss, frames) for --auto-condition-loss nll-held: the mixture NLL on every frame, but
+    on GEN frames (`gen` (T,) bool) with sigma detached, so the NLL there moves the means and the
+    weights, never the spreads. Why: scored by the full NLL, the model answers its own drift by
+    widening every sigma (sampling then feeds the width back as noise); scored by the squared error
+    of the mixture mean (`closed_loop_loss`), the means regress to one average and the motion slows
+    (measured: hand speed 0.38x the recordings' after 15 minutes). With the spreads held the
+    components stay apart and each mean learns to steer back. Shapes as closed_loop_loss."""
+    held = torch.where(gen.view(1, -1, 1, 1), sigma.detach(), sigma)
+    return mdn_nll_sum(pi_logits, mu, held, target)
 
 
 class AutoconditionedRollout(nn.Module):

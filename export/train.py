@@ -114,9 +114,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-condition-feed", choices=("mean", "sample"), default="mean",
                         help="what a GEN frame is fed: the most likely component's mean plus pose noise "
                              "(default), or a draw from the mixture as generation feeds back")
-    parser.add_argument("--auto-condition-loss", choices=("nll", "mse"), default="nll",
-                        help="how GEN frames are scored: the mixture NLL like every frame (default), or the squared "
-                             "error of the mixture mean in units of the per-frame change (spreads learned on GT frames only)")
+    parser.add_argument("--auto-condition-loss", choices=("nll", "mse", "nll-held"), default="nll",
+                        help="how GEN frames are scored: the mixture NLL like every frame (default), the squared "
+                             "error of the mixture mean in units of the per-frame change (spreads learned on GT frames "
+                             "only), or the NLL with the spreads held (means and weights learn, sigma does not)")
     parser.add_argument("--auto-condition-warmup", type=float, default=0.0, metavar="EPOCHS",
                         help="ramp GEN linearly from 0 to its value over this many epochs of updates (default 0)")
 

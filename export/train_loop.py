@@ -24,7 +24,7 @@ from torch import nn
 from engine.contract import FEATURE_NAMES, MANIFEST_NAME, POSE_DIM
 from engine.errors import UsageError
 from export import closed_loop, distributed
-from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask,
+from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
                                   parse_auto_condition)
 from export.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
@@ -89,7 +89,7 @@ class Recipe:
     gen_max: int
     warmup_steps: float  # updates over which GEN ramps up to gen_max
     feed: str  # what a GEN frame is fed: "mean" or "sample"
-    gen_loss: str  # how GEN frames are scored: "nll" or "mse"
+    gen_loss: str  # how GEN frames are scored: "nll", "mse" or "nll-held"
 
 
 def train(args, feature_names: list[str] | None) -> int:
@@ -337,6 +337,9 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
         scale = run.model.out_scale if run.cfg.standardise else torch.ones(y.shape[-1], device=run.device)
         loss, n = closed_loop_loss(pi, mu, sigma, y, gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device), scale)
         s = s.detach()  # the logged train NLL stays the NLL of every frame
+    elif recipe.gen_loss == "nll-held" and gen_now:
+        loss, n = held_spread_loss(pi, mu, sigma, y, gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device))
+        s = s.detach()
     run.optimizer.zero_grad(set_to_none=True)
     (loss / n).backward()
     grad_norm = nn.utils.clip_grad_norm_(run.model.parameters(), GRAD_CLIP_NORM)

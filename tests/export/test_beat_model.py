@@ -139,3 +139,32 @@ def test_fine_tuning_starts_from_an_exported_five_feature_model(beat_run, tmp_pa
     three = ",".join(F.FEATURE_NAMES)
     assert train_run(root, tmp_path / "ft3", "--epochs", "1", "--init", str(onnx_path), "--features", three) == 2
     assert f"trained on {FIVE}" in capsys.readouterr().err
+
+
+def test_refit_body_range_writes_the_training_mean_shape_and_keeps_the_weights(beat_run, tmp_path):
+    """export.refit_body: the model's body_range (with mean_shape, where the body keeper pulls) is
+    refitted on a dataset's training split; the graph's weights are untouched."""
+    import shutil
+
+    import onnx
+
+    from engine.model import DancerModel
+    from engine.plausibility import fit_body_range
+    from engine.steer import model_steer
+    from export.dataset import load_dataset
+    from export.refit_body import main as refit_main
+
+    root, _, onnx_path = beat_run
+    model_path = tmp_path / "m.onnx"
+    shutil.copy(onnx_path, model_path)
+    before = onnx.load(str(model_path)).graph.initializer
+    assert refit_main([str(model_path), str(root)]) == 0
+    model = DancerModel(model_path)
+    train = load_dataset(root, features=F.ALL_FEATURE_NAMES).split("train")
+    want = fit_body_range(np.concatenate([r.motion.reshape(-1, 66) for r in train]))
+    np.testing.assert_allclose(model.body_range["mean_shape"], want["mean_shape"])
+    np.testing.assert_allclose(model_steer(model).mean_shape.ravel(), want["mean_shape"])
+    after = onnx.load(str(model_path)).graph.initializer
+    assert [a.raw_data for a in after] == [b.raw_data for b in before]
+    (tmp_path / "junk.onnx").write_bytes(b"\x00junk")
+    assert refit_main([str(tmp_path / "junk.onnx"), str(root)]) == 2

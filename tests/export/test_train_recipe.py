@@ -59,6 +59,22 @@ def test_closed_loop_loss_is_nll_on_gt_frames_and_scaled_squared_error_on_gen_fr
     assert float(sigma.grad[:, gen].abs().max()) == 0.0 and float(sigma.grad[:, ~gen].abs().max()) > 0.0
 
 
+def test_held_spread_loss_is_the_nll_whose_gen_frames_move_means_and_weights_not_spreads():
+    torch.manual_seed(2)
+    B, T, K, D = 2, 10, 3, 4
+    pi = torch.randn(B, T, K, requires_grad=True)
+    mu = torch.randn(B, T, K, D, requires_grad=True)
+    sigma = (torch.rand(B, T, K, D) + 0.1).requires_grad_(True)
+    y = torch.randn(B, T, D)
+    gen = autocondition.gen_mask(T, 2, 3)
+    loss, n = autocondition.held_spread_loss(pi, mu, sigma, y, gen)
+    full, n_full = mdn_nll_sum(pi, mu, sigma, y)
+    assert n == n_full == B * T and float(loss) == pytest.approx(float(full), rel=1e-6)  # same value
+    loss.backward()
+    assert float(sigma.grad[:, gen].abs().max()) == 0.0 and float(sigma.grad[:, ~gen].abs().max()) > 0.0
+    assert float(mu.grad[:, gen].abs().max()) > 0.0 and float(pi.grad[:, gen].abs().max()) > 0.0
+
+
 def test_training_with_the_recipe_options_writes_the_closed_loop_columns_and_a_body_range(tmp_path):
     from tiny_dataset import read_metrics, train_run, write_tiny_dataset
 
@@ -76,6 +92,10 @@ def test_training_with_the_recipe_options_writes_the_closed_loop_columns_and_a_b
     from engine.plausibility import BODY_MEASURES, check_body_range
     check_body_range(ckpt["body_range"])
     assert ckpt["body_range"]["names"] == list(BODY_MEASURES)
+    assert len(ckpt["body_range"]["mean_shape"]) == 66  # where the engine's body keeper pulls
+    # the held-spread GEN loss trains too (a fine-tune of that run, one epoch)
+    assert train_run(data, tmp_path / "held", "--stride", "50", "--auto-condition", "4,4", "--auto-condition-loss",
+                     "nll-held", "--epochs", "1", "--init", str(out / "best.pt")) == 0
 
 
 def test_select_score_prefers_a_dancer_that_stays_in_range_at_the_data_speed():
