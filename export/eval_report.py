@@ -44,7 +44,8 @@ def headline(report: dict) -> dict:
     """The closed-loop summary, per condition, of `generate` mode (what `dancer run` does) under
     the engine's rules: {condition: {resets_per_min, collapsed_fraction, steered_fraction, fid_k, fid_k_ratio,
     hand_speed_ratio, body_speed_ratio, coupling_ratio: {key: generated r / dataset r},
-    beat_align, beat_align_offbeat, stable_runs: "k/n" (the bare model's long free run)}}.
+    beat_align, beat_align_offbeat, stable_runs: "k/n" (the bare model's long free run),
+    long_resets_per_min (the same long run under the engine's rules)}}.
     Ratios are against the recordings (speeds, FID_k of training vs test recordings) and the
     dataset's documented couplings; None where undefined (no beats, no coupling, silence)."""
     res, ref = report["conditions"], report["reference"]
@@ -64,6 +65,8 @@ def headline(report: dict) -> dict:
             row["coupling_ratio"][key] = _ratio(spread_mean(g.get(key)), true_r(cp))
         runs = (st["conditions"].get(c) or {}).get("runs")
         row["stable_runs"] = f"{sum(r['stable'] for r in runs)}/{len(runs)}" if runs else None
+        long_run = (st["conditions"].get(c) or {}).get("engine") or {}
+        row["long_resets_per_min"] = spread_mean(long_run.get("resets_per_min"))
         out[c] = row
     return out
 
@@ -253,6 +256,8 @@ def headline_markdown(report: dict) -> list[str]:
               f"{h['beat_align']:.2f} / {num(h['beat_align_offbeat'])}")]
     if st:
         rows.append((f"bare model, {st['seconds'] / 60:.0f} min free run: stable runs", lambda h: h["stable_runs"] or "–"))
+        rows.append((f"{st['seconds'] / 60:.0f} min under the engine's rules: resets per minute",
+                     lambda h: num(h.get("long_resets_per_min"))))
     lines = ["## Headline: free-running `generate` mode under the engine's rules", "",
              "| measure | " + " | ".join(CONDITION_LABELS[c] for c in CONDITIONS) + " |",
              "|---|" + "---|" * len(CONDITIONS)]

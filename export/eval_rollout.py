@@ -144,8 +144,12 @@ class EngineResetRule:
 
 
 def stability_run(model, recording, feats: dict, prime_units: np.ndarray, seconds: float, seeds: int, seed: int,
-                  temperature: float, sigma_temperature: float, real_speed: float, progress: bool) -> dict:
-    """`seconds` of free-running generate per condition x seed, one batch; the music is looped."""
+                  temperature: float, sigma_temperature: float, real_speed: float, progress: bool,
+                  steer=None) -> dict:
+    """`seconds` of free-running generate per condition x seed, one batch; the music is looped.
+    The bare model (no rule) decides `stable`; the same length under the engine's rules (reset
+    rule and, with `steer`, the body keeper) gives each condition's `engine` resets per minute and
+    steered fraction: what `dancer run` does over minutes."""
     T = int(round(seconds * FPS))
     P = len(prime_units)
     norm = []
@@ -158,6 +162,9 @@ def stability_run(model, recording, feats: dict, prime_units: np.ndarray, second
     empty = np.zeros((0, T, POSE_DIM + gen_feats.shape[2]), np.float32)
     run = rollout_conditions(model, empty, gen_feats, prime, 1, None, seed + 1, temperature, sigma_temperature,
                   desc="stability", progress=progress, guard=False)  # the bare model: does it stay?
+    ruled = rollout_conditions(model, empty, gen_feats, prime, 1, None, seed + 1, temperature, sigma_temperature,
+                               desc="stability, engine", progress=progress, steer=steer)
+    minutes = (T - P) / FPS / 60
     out = {"seconds": seconds, "seeds": seeds, "prime_recording": recording.id, "conditions": {}}
     for ci, c in enumerate(CONDITIONS):
         runs = []
@@ -167,5 +174,7 @@ def stability_run(model, recording, feats: dict, prime_units: np.ndarray, second
             runs.append(em.stability(m[P:], model.pose_min, model.pose_max, real_speed, body_bounds=model.body_bounds))
         out["conditions"][c] = {"runs": runs, "stable_fraction": float(np.mean([r["stable"] for r in runs])),
                                 "in_range_fraction": em.spread([r["in_range_fraction"] for r in runs]),
-                                "collapsed_fraction": em.spread([r["collapsed_fraction"] for r in runs])}
+                                "collapsed_fraction": em.spread([r["collapsed_fraction"] for r in runs]),
+                                "engine": {"resets_per_min": em.spread(ruled["resets"][ci * seeds:(ci + 1) * seeds] / minutes),
+                                           "steered_fraction": em.spread(ruled["steered"][ci * seeds:(ci + 1) * seeds] / (T - P))}}
     return out

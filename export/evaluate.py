@@ -98,7 +98,8 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
     scores = score(model, dataset, test, run, motions, metres(run["mean"]).reshape(C, R, T, *JOINT_SHAPE), real,
                    units, feats, unseen_from, P, start)
     stability = stability_run(model, test[0], feats, units[0, :P], stability_s, min(S, STABILITY_SEEDS), seed,
-                              temperature, sigma_temperature, scores["reference"]["speed_body_mps"]["mean"], progress) \
+                              temperature, sigma_temperature, scores["reference"]["speed_body_mps"]["mean"], progress,
+                              model_steer(model, on=steer)) \
         if stability_s > 0 else None
     report = {**describe_run(model, model_path, dataset, test, unseen_from, T / FPS, S, temperature,
                              sigma_temperature, seed, scores["log_jacobian_m"], steer),

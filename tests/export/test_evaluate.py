@@ -209,3 +209,30 @@ def test_headline_table_is_the_generate_rows_read_against_the_recordings(report_
     for c in ev.CONDITIONS:
         for run in report["stability"]["conditions"][c]["runs"]:
             assert 0.0 <= run["collapsed_fraction"] <= 1.0
+
+
+def test_the_body_keeper_is_measured_and_can_be_left_out(tmp_path, tiny_synth, random_checkpoint_dict):
+    """With a body range (fitted here on the random model's own prime, so its draws leave it often),
+    evaluate runs the engine's body keeper and reports how often it acted, in the short rollouts and
+    in the long run under the engine's rules; --no-steer measures the model under the reset rule alone."""
+    from engine.plausibility import fit_body_range
+    from export.onnx import export_checkpoint
+
+    prime = np.asarray(random_checkpoint_dict["prime"]["poses"])
+    model = tmp_path / "narrow.onnx"
+    export_checkpoint(dict(random_checkpoint_dict, body_range=fit_body_range(prime)), model, parity_steps=5)
+    reports = {}
+    for name, extra in (("kept", []), ("alone", ["--no-steer"])):
+        out = tmp_path / name
+        assert cli_main(["evaluate", "--model", str(model), "--data", str(tiny_synth), "--out", str(out),
+                         "--seconds", str(SECONDS), "--seeds", "1", "--stability-seconds", "20", *extra]) == 0
+        reports[name] = json.loads((out / "report.json").read_text())
+    kept, alone = reports["kept"], reports["alone"]
+    assert kept["settings"]["steer"] is True and alone["settings"]["steer"] is False
+    for c in ev.CONDITIONS:
+        assert alone["headline"][c]["steered_fraction"] == 0.0
+        assert "long_resets_per_min" in kept["headline"][c]
+    assert max(kept["headline"][c]["steered_fraction"] for c in ev.CONDITIONS) > 0.0
+    resets = {name: sum(r["headline"][c]["resets_per_min"] for c in ev.CONDITIONS) for name, r in reports.items()}
+    assert resets["kept"] < resets["alone"]
+    assert "body keeper" in (tmp_path / "kept" / "report.md").read_text()
