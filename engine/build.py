@@ -36,10 +36,10 @@ def build_engine(model, *, source=None, seed: int = 0, mode: str = "generate", t
     from engine.sampler import MixtureSampler
 
     if warm_up:
-        from engine import features, sampler, steer as keeper
+        from engine import features, plausibility, sampler
         features.warm_up()
         sampler.warm_up()
-        keeper.warm_up()
+        plausibility.warm_up()
     sender = encoders = None
     if osc_out is not None:
         sender = OscSender(list(osc_out))

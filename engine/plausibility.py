@@ -25,16 +25,19 @@ and by `dancer evaluate` (the "collapsed" fraction: generated frames that break 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from engine.contract import JOINT_SHAPE, POSE_DIM
 from engine.skeleton import INDEX
 
 BODY_MEASURES = ("head_root_m", "l_hand_root_m", "r_hand_root_m", "l_foot_root_m", "r_foot_root_m", "torso_up")
-DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")
+_DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")
 BODY_MARGIN_FRACTION = 0.25  # of a distance's training span, each side
 BODY_MARGIN_MIN_M = 0.10  # metres: never tighter than this (a steady dancer's head-root span is ~2 cm)
 UPRIGHT_MARGIN = 0.25  # in cos: a dancer who leaned to 60 degrees in training may lean to ~70
 OFF = (np.full(len(BODY_MEASURES), -np.inf), np.full(len(BODY_MEASURES), np.inf))  # bounds of a model without body_range
+_ROOT, _NECK = INDEX["root"], INDEX["neck"]
+_DISTANCE_INDEX = np.array([INDEX[name] for name in _DISTANCE_JOINTS], np.int64)
 
 
 def body_measures(poses: np.ndarray) -> np.ndarray:
@@ -43,22 +46,65 @@ def body_measures(poses: np.ndarray) -> np.ndarray:
     p = p.reshape(p.shape[:-1] + JOINT_SHAPE) if p.shape[-1] == POSE_DIM else p
     root = p[..., INDEX["root"], :]
     out = np.empty(p.shape[:-2] + (len(BODY_MEASURES),))
-    for i, name in enumerate(DISTANCE_JOINTS):
+    for i, name in enumerate(_DISTANCE_JOINTS):
         out[..., i] = np.linalg.norm(p[..., INDEX[name], :] - root, axis=-1)
     spine = p[..., INDEX["neck"], :] - root
     out[..., -1] = spine[..., 2] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-9)
     return out
 
 
+@njit(cache=True)
+def _depth_kernel(p, lo, hi, joints, root, neck, depth):
+    """body_measures and how far past [lo, hi] the worst of them is, in one pass per pose (on a
+    live frame's (1, 66) array numpy's calls cost more than the arithmetic): p (B, 66) -> depth (B,)."""
+    n_dist = joints.shape[0]
+    for b in range(p.shape[0]):
+        finite = True
+        for k in range(p.shape[1]):
+            if not np.isfinite(p[b, k]):
+                finite = False
+        if not finite:
+            depth[b] = np.inf
+            continue
+        rx, ry, rz = p[b, 3 * root], p[b, 3 * root + 1], p[b, 3 * root + 2]
+        worst = 0.0
+        for i in range(n_dist + 1):
+            if i < n_dist:
+                j = joints[i]
+                dx, dy, dz = p[b, 3 * j] - rx, p[b, 3 * j + 1] - ry, p[b, 3 * j + 2] - rz
+                m = np.sqrt(dx * dx + dy * dy + dz * dz)
+            else:  # torso uprightness: cos of the root-to-neck line against +Z
+                dx, dy, dz = p[b, 3 * neck] - rx, p[b, 3 * neck + 1] - ry, p[b, 3 * neck + 2] - rz
+                m = dz / max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+            worst = max(worst, lo[i] - m, m - hi[i])
+        depth[b] = worst
+
+
+def depth_past(poses: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """poses (B, 66) metres, bounds (lo (6,), hi (6,)) -> (B,) float64: how far the body measure
+    furthest outside its bounds is past them (metres; cosine units for uprightness), 0 for a pose
+    inside every bound, inf for a pose that is not finite. The body rule and the body keeper
+    (engine.steer) both read it."""
+    p = np.ascontiguousarray(np.asarray(poses, np.float64).reshape(-1, POSE_DIM))
+    lo, hi = bounds
+    depth = np.empty(len(p))
+    _depth_kernel(p, np.asarray(lo, np.float64), np.asarray(hi, np.float64), _DISTANCE_INDEX, _ROOT, _NECK, depth)
+    return depth
+
+
+def mean_shape(poses: np.ndarray) -> np.ndarray:
+    """poses (T, 66) or (T, 22, 3) metres -> (22, 3): the mean root-relative joint positions."""
+    p = np.asarray(poses, np.float64).reshape(-1, *JOINT_SHAPE)
+    return (p - p[:, _ROOT:_ROOT + 1]).mean(axis=0)
+
+
 def fit_body_range(poses: np.ndarray) -> dict:
     """poses (T, 66) or (T, 22, 3) metres, finite -> {"names", "lo", "hi", "mean_shape"}: the raw
     training range of each measure (JSON-able; the margin is applied by `limits`, so it stays one
     rule) and the training poses' mean root-relative shape (66 floats, where engine.steer pulls)."""
-    p = np.asarray(poses, np.float64).reshape(-1, *JOINT_SHAPE)
-    m = body_measures(p)
-    shape = (p - p[:, INDEX["root"]:INDEX["root"] + 1]).mean(axis=0)
+    m = body_measures(poses).reshape(-1, len(BODY_MEASURES))
     return {"names": list(BODY_MEASURES), "lo": m.min(axis=0).tolist(), "hi": m.max(axis=0).tolist(),
-            "mean_shape": shape.reshape(POSE_DIM).tolist()}
+            "mean_shape": mean_shape(poses).reshape(POSE_DIM).tolist()}
 
 
 def check_body_range(body_range) -> None:
@@ -89,8 +135,9 @@ def limits(body_range: dict) -> tuple[np.ndarray, np.ndarray]:
 def plausible(poses: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """poses (B, 66) metres, bounds from `limits` -> (B,) bool: every measure within its bounds.
     Non-finite poses are not plausible."""
-    p = np.asarray(poses, np.float64)
-    m = body_measures(p)
-    lo, hi = bounds
-    finite = np.isfinite(p.reshape(p.shape[0], -1)).all(axis=-1)
-    return finite & (m >= lo).all(axis=-1) & (m <= hi).all(axis=-1)
+    return depth_past(poses, bounds) == 0.0
+
+
+def warm_up() -> None:
+    """Compile (or load from NUMBA_CACHE_DIR) the kernel before the first real frame."""
+    depth_past(np.zeros((1, POSE_DIM)), OFF)

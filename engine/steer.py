@@ -24,10 +24,9 @@ the fraction of frames it touched, "steered"); `--no-steer` turns it off to see 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from engine.contract import JOINT_SHAPE, POSE_DIM
-from engine.plausibility import DISTANCE_JOINTS, check_body_range
+from engine.plausibility import check_body_range, depth_past, mean_shape
 from engine.skeleton import INDEX, project_to_bones
 
 # Blend fraction per metre past the training range: the whole way back at 1 cm. Chosen by
@@ -40,57 +39,27 @@ from engine.skeleton import INDEX, project_to_bones
 # recordings' (hand 1.0x instead of 0.65x) at FID_k 2.7-3.4x; models/default.md has the table.
 STEER_GAIN = 100.0
 _ROOT = INDEX["root"]
-_MEASURE_JOINTS = np.array([INDEX[name] for name in DISTANCE_JOINTS], np.int64)  # plausibility's order
-
-
-@njit(cache=True)
-def _blend_kernel(p, lo, hi, gain, joints, root, neck, beta):
-    """engine.plausibility.body_measures and the blend fraction in one pass per pose (a frame's
-    numpy calls on a (1, 66) array cost more than the arithmetic): p (B, 66) -> beta (B,)."""
-    n_dist = joints.shape[0]
-    for b in range(p.shape[0]):
-        finite = True
-        for k in range(p.shape[1]):
-            if not np.isfinite(p[b, k]):
-                finite = False
-        if not finite:
-            beta[b] = 0.0
-            continue
-        rx, ry, rz = p[b, 3 * root], p[b, 3 * root + 1], p[b, 3 * root + 2]
-        depth = 0.0
-        for i in range(n_dist + 1):
-            if i < n_dist:
-                j = joints[i]
-                dx, dy, dz = p[b, 3 * j] - rx, p[b, 3 * j + 1] - ry, p[b, 3 * j + 2] - rz
-                m = np.sqrt(dx * dx + dy * dy + dz * dz)
-            else:  # torso uprightness: cos of the root-to-neck line against +Z
-                dx, dy, dz = p[b, 3 * neck] - rx, p[b, 3 * neck + 1] - ry, p[b, 3 * neck + 2] - rz
-                m = dz / max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
-            depth = max(depth, lo[i] - m, m - hi[i])
-        beta[b] = min(gain * depth, 1.0)
 
 
 class BodySteer:
-    """body_range: the model's (engine.plausibility.fit_body_range dict). mean_shape: (22, 3)
-    metres, root-relative: where a pose is pulled. bone_lengths: (21,) metres to re-lock the
+    """body_range: the model's (engine.plausibility.fit_body_range dict). target_shape: (22, 3)
+    metres, root-relative: where a pose is pulled (kept as `mean_shape`). bone_lengths: (21,) metres to re-lock the
     blended poses onto (None: not re-locked). gain: STEER_GAIN."""
 
-    def __init__(self, body_range: dict, mean_shape: np.ndarray, bone_lengths: np.ndarray | None = None,
+    def __init__(self, body_range: dict, target_shape: np.ndarray, bone_lengths: np.ndarray | None = None,
                  gain: float = STEER_GAIN):
         check_body_range(body_range)
         self.lo = np.asarray(body_range["lo"], np.float64)
         self.hi = np.asarray(body_range["hi"], np.float64)
-        self.mean_shape = np.asarray(mean_shape, np.float64).reshape(JOINT_SHAPE)
+        self.mean_shape = np.asarray(target_shape, np.float64).reshape(JOINT_SHAPE)
         self.bone_lengths = bone_lengths
         self.gain = float(gain)
 
     def blend(self, poses_m: np.ndarray) -> np.ndarray:
         """poses_m (B, 66) metres -> beta (B,) in [0, 1]: how far each pose is pulled (0: inside the
         training range, or not finite, left to the bad-output rule)."""
-        p = np.ascontiguousarray(np.asarray(poses_m, np.float64).reshape(-1, POSE_DIM))
-        beta = np.empty(len(p))
-        _blend_kernel(p, self.lo, self.hi, self.gain, _MEASURE_JOINTS, _ROOT, INDEX["neck"], beta)
-        return beta
+        depth = depth_past(poses_m, (self.lo, self.hi))
+        return np.where(np.isfinite(depth), np.minimum(self.gain * depth, 1.0), 0.0)
 
     def apply(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """poses_m (B, 66) metres -> (poses (B, 66) float64 metres, steered (B,) bool). Rows with
@@ -109,12 +78,6 @@ class BodySteer:
         return out, steered
 
 
-def mean_shape(poses_m: np.ndarray) -> np.ndarray:
-    """poses (T, 66) or (T, 22, 3) metres -> (22, 3): the mean root-relative joint positions."""
-    p = np.asarray(poses_m, np.float64).reshape(-1, *JOINT_SHAPE)
-    return (p - p[:, _ROOT:_ROOT + 1]).mean(axis=0)
-
-
 def model_steer(model, on: bool = True, bone_lock: bool = True) -> BodySteer | None:
     """The keeper for a loaded model (engine.model.DancerModel or its interface): its body_range,
     the training set's mean shape stored with it (body_range["mean_shape"]; a model exported before
@@ -131,9 +94,3 @@ def model_steer(model, on: bool = True, bone_lock: bool = True) -> BodySteer | N
         return None
     return BodySteer(body_range, shape, getattr(model, "bone_lengths", None) if bone_lock else None)
 
-
-def warm_up() -> None:
-    """Compile (or load from NUMBA_CACHE_DIR) the kernel before the first real frame."""
-    beta = np.empty(1)
-    _blend_kernel(np.zeros((1, POSE_DIM)), np.zeros(6), np.ones(6), STEER_GAIN, _MEASURE_JOINTS, _ROOT,
-                  INDEX["neck"], beta)

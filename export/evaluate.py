@@ -66,6 +66,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
     t_start = time.monotonic()
     model_path, out = Path(model_path), Path(out_dir)
     model = DancerModel(model_path, threads=1)
+    keeper = model_steer(model, on=steer)  # None: off, or a model without a body range
     dataset = load_dataset(data_dir, progress=progress, features=model.features)  # what the model hears
     test = dataset.split("test")
     if not test:
@@ -87,7 +88,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
                              np.repeat(frames[..., POSE_DIM:].reshape(C * R, T, -1), S, axis=0),
                              np.repeat(np.tile(units[:, :P], (C, 1, 1)), S, axis=0), S, np.tile(units, (C, 1, 1)),
                              seed, temperature, sigma_temperature, desc="priming", progress=progress,
-                             steer=model_steer(model, on=steer))
+                             steer=keeper)
     t_rollout = time.monotonic() - t_start
 
     def metres(u):  # (..., 66) units -> (..., 22, 3) metres
@@ -99,19 +100,13 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
                    units, feats, unseen_from, P, start)
     stability = stability_run(model, test[0], feats, units[0, :P], stability_s, min(S, STABILITY_SEEDS), seed,
                               temperature, sigma_temperature, scores["reference"]["speed_body_mps"]["mean"], progress,
-                              model_steer(model, on=steer)) \
+                              keeper) \
         if stability_s > 0 else None
     report = {**describe_run(model, model_path, dataset, test, unseen_from, T / FPS, S, temperature,
-                             sigma_temperature, seed, scores["log_jacobian_m"], steer),
+                             sigma_temperature, seed, scores["log_jacobian_m"], keeper is not None),
               "couplings": scores["couplings"], "reference": scores["reference"], "baselines": scores["baselines"],
               "conditions": scores["conditions"], "stability": stability, "timing_s": {"rollout": t_rollout}}
     return write_report(report, out, model, model_path, metrics_path, real, motions, stability, t_start)
-
-
-def model_has_steer(model) -> bool:
-    """Whether the engine's body keeper can act for this model (it needs body_range and a prime)."""
-    from engine.steer import model_steer
-    return model_steer(model) is not None
 
 
 def check_settings(seconds, seeds, stability_s: float, temperature: float, sigma_temperature: float) -> None:
@@ -148,7 +143,7 @@ def score(model, dataset, test, run: dict, motions: dict, mean_m: np.ndarray, re
 
 
 def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seconds: float, seeds: int,
-                 temperature: float, sigma_temperature: float, seed: int, log_jac: float, steer: bool = True) -> dict:
+                 temperature: float, sigma_temperature: float, seed: int, log_jac: float, steer: bool) -> dict:
     """report.json's first keys: which model on which data, and every setting of the experiment."""
     return {
         "model": str(model_path), "data": str(dataset.path), "dataset_id": dataset.id,
@@ -158,7 +153,7 @@ def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seco
                      "unseen_song": unseen_from["unseen"],
                      "stimuli": [r.stimulus for r in test], "prime_s": PRIME_S, "score_from_s": SCORE_FROM_S,
                      "temperature": temperature, "sigma_temperature": sigma_temperature, "base_seed": seed,
-                     "steer": bool(steer and model_has_steer(model)),
+                     "steer": steer,
                      "beat_align": {"definition": "AIST++ / Bailando: mean over music beats of exp(-d^2 / 2 sigma^2), "
                                     "d = distance to the nearest local minimum of the smoothed mean joint speed",
                                     "sigma_s": em.BEAT_SIGMA_S, "smooth_s": em.BEAT_SMOOTH_S,

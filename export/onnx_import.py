@@ -52,9 +52,9 @@ def checkpoint_from_onnx(path) -> dict:
     preset = (meta.get("training") or {}).get("preset", "small")
     if preset not in PRESETS:
         raise UsageError(f"--init: {path} names preset {preset!r}, unknown here")
-    n_features = len(meta.get("features") or FEATURE_NAMES)  # a beat model hears 5, not the preset's 3
+    features = list(meta.get("features") or FEATURE_NAMES)  # a beat model hears 5, not the preset's 3
     cfg = dataclasses.replace(PRESETS[preset], hidden=tuple(meta["hidden"]), mixtures=int(meta["mixtures"]),
-                              n_inputs=POSE_DIM + n_features)
+                              n_inputs=POSE_DIM + len(features))
     state = {}
     lstms = [n for n in graph.node if n.op_type == "LSTM"]
     if len(lstms) != len(cfg.hidden):
@@ -99,6 +99,6 @@ def checkpoint_from_onnx(path) -> dict:
                          "give the training checkpoint (RUN/best.pt) instead")
     training = meta.get("training") or {}
     return {"config": dataclasses.asdict(cfg), "model": model.state_dict(), "pose_min": meta["pose_min"],
-            "pose_max": meta["pose_max"], "feature_norm": meta["feature_norm"], "features": list(meta.get("features") or FEATURE_NAMES),
+            "pose_max": meta["pose_max"], "feature_norm": meta["feature_norm"], "features": features,
             "epoch": training.get("epoch"),
             "source": str(path)}

@@ -331,15 +331,15 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
     x, noise = add_pose_noise(x, recipe.pose_noise, recipe.walk_scale, run.device)
     gen_now = gen_frames_at(step, recipe.gen_max, recipe.warmup_steps)
     pi, mu, sigma = run.net(x, recipe.gt_frames, gen_now, noise, recipe.feed)
-    s, n = mdn_nll_sum(pi, mu, sigma, y)
+    gen = gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device) if gen_now else None
+    # nll-held's value is the NLL of every frame (only its gradient differs): one pass gives both
+    held = recipe.gen_loss == "nll-held" and gen_now
+    s, n = held_spread_loss(pi, mu, sigma, y, gen) if held else mdn_nll_sum(pi, mu, sigma, y)
     loss = s
     if recipe.gen_loss == "mse" and gen_now:
         scale = run.model.out_scale if run.cfg.standardise else torch.ones(y.shape[-1], device=run.device)
-        loss, n = closed_loop_loss(pi, mu, sigma, y, gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device), scale)
+        loss, n = closed_loop_loss(pi, mu, sigma, y, gen, scale)
         s = s.detach()  # the logged train NLL stays the NLL of every frame
-    elif recipe.gen_loss == "nll-held" and gen_now:
-        loss, n = held_spread_loss(pi, mu, sigma, y, gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device))
-        s = s.detach()
     run.optimizer.zero_grad(set_to_none=True)
     (loss / n).backward()
     grad_norm = nn.utils.clip_grad_norm_(run.model.parameters(), GRAD_CLIP_NORM)

@@ -8,7 +8,8 @@ import pytest
 
 from engine import plausibility as pl
 from engine.skeleton import INDEX, REST_POSE_M, joint_bone_lengths
-from engine.steer import STEER_GAIN, BodySteer, mean_shape
+from engine.plausibility import mean_shape
+from engine.steer import STEER_GAIN, BodySteer
 
 
 def _training(frames: int = 300) -> np.ndarray:
