@@ -52,7 +52,7 @@ import numpy as np
 
 from engine.clock import FrameClock
 from engine.contract import FEATURE_NAMES, FPS, INPUT_FRAME, JOINT_SHAPE, MODES, OUTPUTS_HEAD, POSE_DIM, state_names
-from engine.normalise import range_margin_m
+from engine.normalise import pose_to_unit, range_margin_m
 from engine.plausibility import plausible
 from engine.sources import BadAudioBlock
 from engine.steer import model_steer
@@ -438,6 +438,10 @@ class Engine:
         if self.steer is not None:
             poses, steered = self.steer.apply(poses)
             self.stats["steered"] += int(steered.sum())
+        if self.model.velocity_head and self.mode != "follow":  # what is fed next is poses, not the draw
+            delta = pose_to_unit(poses, self.model.pose_min, self.model.pose_max) - units
+            finite = np.isfinite(delta).all(axis=1)
+            self.model.carry_correction(delta[finite], finite)
         return poses
 
     def _good(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

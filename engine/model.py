@@ -98,6 +98,8 @@ class DancerModel:
         if not (isinstance(meta["joints"], list) and len(meta["joints"]) * N_COORDS == POSE_DIM):
             raise self._fail(f"metadata joints must list {POSE_DIM // N_COORDS} names")
         self.hidden = list(hidden)
+        # --head velocity (export/model.py): the last POSE_DIM units of h0 hold the pose fed last
+        self.velocity_head = (meta.get("training") or {}).get("head") == "velocity" and hidden[0] > POSE_DIM
         self.mixtures = int(meta["mixtures"])
         self.n_features = len(meta["features"])
         self.fps = meta["fps"]
@@ -245,6 +247,15 @@ class DancerModel:
             self._allocate(batch)
         for buffer, array in zip(self._states[self._current], arrays):
             np.copyto(buffer, array)
+
+    def carry_correction(self, delta_units: np.ndarray, rows: np.ndarray | slice = slice(None)) -> None:
+        """A velocity-head model extrapolates from the pose it was fed last, which its delay line
+        holds. When what the next step is fed is a corrected draw (the bone lock, the body keeper),
+        the same correction delta_units (R, 66) goes into the delay line of those rows, so the model's
+        velocity stays the draw's: otherwise every correction is extrapolated as motion (measured:
+        the keeper's pulls tripled the body speed). No-op for other heads."""
+        if self.velocity_head:
+            self._states[self._current][0][rows, -POSE_DIM:] += delta_units
 
     def step(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """frame (B, 66 + F) float32 -> (pi_logits (B, K), mu (B, K, 66), sigma (B, K, 66)); state advanced.

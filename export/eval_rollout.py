@@ -71,7 +71,12 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
             if t + 1 >= P:
                 out["steered"] += steered[n_follow_samples:]
         finite = np.isfinite(draw_m).all(axis=1)
-        draw[finite] = pose_to_unit(draw_m[finite], model.pose_min, model.pose_max)  # what is stored and fed
+        fed_units = pose_to_unit(draw_m[finite], model.pose_min, model.pose_max)  # what is stored and fed
+        if model.velocity_head and t + 1 >= P:  # the generate rows are fed the corrected draw: so is the delay line
+            on = finite.copy()
+            on[:n_follow_samples] = False
+            model.carry_correction((fed_units - draw[finite])[on[finite]], np.flatnonzero(on) - n_follow_samples + nf)
+        draw[finite] = fed_units
         follow[:, t + 1] = draw[:n_follow_samples]
         if t + 1 >= P:
             g = draw[n_follow_samples:]

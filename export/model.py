@@ -26,6 +26,18 @@ so a plain head spends most of a CPU training budget learning the identity, and 
 reaches even constant-velocity extrapolation's likelihood (measured: val NLL -54 nats/frame after
 6 epochs against constant velocity's -209). Preset `paper-original` keeps the paper's absolute head.
 
+`velocity=True` (`dancer train --head velocity`) goes one step further: each component's mean is
+relative to *constant-velocity extrapolation*, mu = pose_t + (pose_t - pose_{t-1}) + head, so the
+head only learns how the next pose departs from it, and a zero head is that baseline (the untrained
+network starts near it: the mean weights are scaled by 0.1). On real motion capture at 30 Hz
+constant velocity is a hard baseline (measured on 40 s of real dance: the residual head reached a
+held-out NLL of -160 nats/frame, constant velocity -229), and from a few recordings an LSTM does
+not learn to subtract two frames. The previous pose is kept where the contract already keeps state:
+the first layer's H_0 state units are H_0 - 66 LSTM units and a 66-unit delay line holding the
+previous input pose (the last 66 entries of `h0`; those of `c0` stay 0). The graph's inputs and
+outputs, their names and shapes, are unchanged; the zero state means "no previous pose", so the
+first step from it predicts from the pose alone. Layer 1 reads the LSTM's output and the velocity.
+
 `dropout` (`dancer train --dropout P`, default 0) zeroes a fraction P of each LSTM layer's outputs in
 training only, a regulariser for fine-tuning on a few recordings; the exported graph has none.
 
@@ -51,6 +63,9 @@ from torch.nn import functional as F
 from engine.contract import FEATURE_NAMES, POSE_DIM
 
 N_FEATURES = len(FEATURE_NAMES)  # the default input: pulse_clarity, flux_low, flux_high
+# The largest per-frame velocity carry-over of the velocity head: below 1, so a free run's velocity
+# decays by at least 2 % a frame (undamped, measured: the mean rollout's limbs grow 40x in 10 s).
+VELOCITY_GAIN_MAX = 0.98
 
 
 @dataclass
@@ -66,9 +81,21 @@ class MDRNNConfig:
     residual: bool = False  # mu relative to the input pose (the first n_outputs inputs)
     standardise: bool = False  # fixed input z-scores and output scales (buffers, see set_scales)
     dropout: float = 0.0  # fraction of each LSTM layer's outputs zeroed in training; off in eval and ONNX
+    velocity: bool = False  # mu relative to constant-velocity extrapolation (needs residual; see module doc)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)  # a checkpoint stores it as a list
+        if self.velocity and not self.residual:
+            raise ValueError("velocity=True needs residual=True (the offset is from the extrapolated pose)")
+        if self.velocity and self.hidden[0] <= self.n_outputs:
+            raise ValueError(f"velocity=True needs a first layer wider than {self.n_outputs} (its delay line)")
+
+    @property
+    def lstm_sizes(self) -> tuple[int, ...]:
+        """Units of each nn.LSTM: `hidden`, less the first layer's delay line with velocity=True."""
+        if not self.velocity:
+            return self.hidden
+        return (self.hidden[0] - self.n_outputs, *self.hidden[1:])
 
 
 PRESETS: dict[str, MDRNNConfig] = {
@@ -95,32 +122,44 @@ class MDRNN(nn.Module):
     def __init__(self, cfg: MDRNNConfig):
         super().__init__()
         self.cfg = cfg
-        sizes = (cfg.n_inputs, *cfg.hidden)
+        ins, outs = (cfg.n_inputs, *cfg.hidden[:-1]), cfg.lstm_sizes  # layer l+1 reads all of layer l's state
         # Separate layers because the sizes differ (nn.LSTM(num_layers=3) needs one size).
-        self.lstms = nn.ModuleList(nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(cfg.hidden)))
+        self.lstms = nn.ModuleList(nn.LSTM(i, o, batch_first=True) for i, o in zip(ins, outs))
         k, d = cfg.mixtures, cfg.n_outputs
         self.head = nn.Linear(cfg.hidden[-1], k + 2 * k * d)
+        if cfg.velocity:  # start near constant-velocity extrapolation, not at a random offset from it
+            with torch.no_grad():
+                self.head.weight[k:k + k * d].mul_(0.1)
+                self.head.bias[k:k + k * d].zero_()
         # Between layers and before the head (no parameters: checkpoints without it load unchanged).
         self.drop = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else None
         if cfg.standardise:
             self.register_buffer("in_mean", torch.zeros(cfg.n_inputs))
             self.register_buffer("in_std", torch.ones(cfg.n_inputs))
             self.register_buffer("out_scale", torch.ones(cfg.n_outputs))
+        if cfg.velocity:  # each coordinate's velocity carry-over per frame (set_scales: the data's AR(1))
+            self.register_buffer("velocity_gain", torch.full((cfg.n_outputs,), VELOCITY_GAIN_MAX))
 
     @torch.no_grad()
     def set_scales(self, inputs, targets) -> None:
         """inputs (N, T, n_inputs) or (T, n_inputs) model inputs, targets (..., n_outputs) next poses.
 
         in_mean/in_std: per-input mean and std; out_scale: std of the frame-to-frame change
-        (target - input pose). Floors keep constant inputs (the root) finite.
+        (target - input pose). Floors keep constant inputs (the root) finite. velocity_gain (with
+        velocity=True): the least-squares carry-over of each coordinate's per-frame change into the
+        next, sum(v_t v_{t+1}) / sum(v_t^2), in [0, VELOCITY_GAIN_MAX], with consecutive rows taken as
+        consecutive frames (the few pairs that straddle two recordings barely move the sums).
         """
-        if not self.cfg.standardise:
-            return
         x = torch.as_tensor(inputs, dtype=torch.float32).reshape(-1, self.cfg.n_inputs)
         y = torch.as_tensor(targets, dtype=torch.float32).reshape(-1, self.cfg.n_outputs)
+        step = y - x[:, : self.cfg.n_outputs]
+        if self.cfg.velocity:
+            gain = (step[:-1] * step[1:]).sum(0) / (step[:-1] * step[:-1]).sum(0).clamp_min(1e-12)
+            self.velocity_gain.copy_(gain.clamp(0.0, VELOCITY_GAIN_MAX))
+        if not self.cfg.standardise:
+            return
         self.in_mean.copy_(x.mean(0))
         self.in_std.copy_(x.std(0).clamp_min(1e-3))
-        step = y - x[:, : self.cfg.n_outputs]
         self.out_scale.copy_(step.std(0).clamp_min(1e-3))
 
     def zero_state(self, batch: int, device: torch.device | str | None = None) -> State:
@@ -146,15 +185,41 @@ class MDRNN(nn.Module):
             state = self.zero_state(x.shape[0], x.device)
         new_state: State = []
         h = (x - self.in_mean) / self.in_std if self.cfg.standardise else x
-        for lstm, (h0, c0) in zip(self.lstms, state):
-            h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
-            new_state.append((hn.squeeze(0), cn.squeeze(0)))
+        velocity = None
+        for layer, (lstm, (h0, c0)) in enumerate(zip(self.lstms, state)):
+            if layer == 0 and self.cfg.velocity:
+                h, (hn, cn), velocity = self._first_layer_with_delay(lstm, h, x, h0, c0)
+            else:
+                h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
+                hn, cn = hn.squeeze(0), cn.squeeze(0)
+            new_state.append((hn, cn))
             if self.drop is not None:
                 h = self.drop(h)
         pi_logits, mu, sigma = self._mixture(self.head(h))
         if self.cfg.residual:
             mu = mu + x[..., : self.cfg.n_outputs].unsqueeze(-2)
+        if velocity is not None:
+            mu = mu + (self.velocity_gain * velocity).unsqueeze(-2)
         return pi_logits, mu, sigma, new_state
+
+    def _first_layer_with_delay(self, lstm: nn.LSTM, h: torch.Tensor, x: torch.Tensor, h0: torch.Tensor,
+                                c0: torch.Tensor):
+        """velocity=True's first layer: the LSTM's units, then a delay line of D units holding the
+        previous input pose (the last D entries of h0; their c0 entries stay 0). h (B, T, n_inputs)
+        standardised inputs, x (B, T, n_inputs) raw -> (layer output (B, T, H_0): the LSTM's output
+        then the velocity in per-frame-change units, (h_n, c_n) each (B, H_0), velocity (B, T, D)
+        normalised units). A zero delay line (the zero state) means no previous pose: velocity 0,
+        so the first frame from the zero state predicts from the pose alone, as the residual head does."""
+        n = lstm.hidden_size
+        out, (hn, cn) = lstm(h, (h0[:, :n].unsqueeze(0), c0[:, :n].unsqueeze(0)))
+        pose = x[..., : self.cfg.n_outputs]
+        prev = torch.cat([h0[:, n:].unsqueeze(1), pose[:, :-1]], dim=1)
+        known = (prev.abs().amax(dim=-1, keepdim=True) > 0).to(pose.dtype)
+        velocity = known * (pose - prev)
+        scaled = velocity / self.out_scale if self.cfg.standardise else velocity
+        last = pose[:, -1]
+        state = (torch.cat([hn.squeeze(0), last], dim=-1), torch.cat([cn.squeeze(0), torch.zeros_like(last)], dim=-1))
+        return torch.cat([out, scaled], dim=-1), state, velocity
 
     def step(self, x: torch.Tensor, state: State):
         """One frame: x (B, n_inputs) -> pi_logits (B, K), mu (B, K, D), sigma (B, K, D), state."""

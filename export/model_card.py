@@ -11,6 +11,11 @@ import csv
 import shlex
 from pathlib import Path
 
+from export.onnx import head_name
+
+HEAD_WORDS = {"velocity": "mean relative to constant-velocity extrapolation (the first layer's last 66 "
+                           "state units are a delay line holding the previous pose)",
+              "residual": "mean relative to the input pose", "absolute": "absolute mean"}
 # train.py arguments that are not worth repeating on the reproduce line
 _SKIP_ARGS = {"data", "out", "resume", "device", "threads"}
 
@@ -58,7 +63,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         "",
         f"- **Architecture:** LSTM-MDN, preset `{cfg.get('preset')}`, LSTM layers {list(cfg['hidden'])}, "
         f"K = {cfg['mixtures']} diagonal Gaussian components over the 66-value pose, "
-        f"{'mean relative to the input pose' if cfg.get('residual') else 'absolute mean'}; "
+        f"{HEAD_WORDS[head_name(cfg)]}; "
         f"{n_parameters:,} parameters.",
         f"- **File:** {report['bytes'] / 1e6:.2f} MB, quantisation `{report['quantization']}`, opset "
         f"{report.get('opset', 17)}; inputs `frame` (66 + {len(checkpoint.get('features') or [1, 2, 3])}) and the LSTM states, contract names.",

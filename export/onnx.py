@@ -103,13 +103,15 @@ def build_model(checkpoint: dict):
 
 
 def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, ...] | None = None,
-                      mixtures: int | None = None, residual: bool = False, beat: bool = False) -> dict:
+                      mixtures: int | None = None, residual: bool = False, beat: bool = False,
+                      velocity: bool = False) -> dict:
     """A checkpoint dict of the train.py form with random weights, for tests and benchmarks.
 
     residual: the head's mean relative to the input pose (export/model.py). Off by default: with
     random weights an absolute head gives a model that wanders over the whole training range, which
     is what the engine's tests are calibrated on; the trained small preset is residual.
     beat: a 5-feature model (engine.features.ALL_FEATURE_NAMES: the 3, then beat_sin, beat_cos).
+    velocity: the head's mean relative to constant-velocity extrapolation (implies residual).
 
     pose_min/max: the rest pose +- 0.4 m per coordinate (the root's own span stays tiny, as a
     root-centred dataset gives); feature_norm fitted on plausible raw features; a PRIME_FRAMES prime
@@ -120,7 +122,7 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
     from engine.skeleton import INDEX, REST_POSE_M
     from export.model import MDRNN, PRESETS
 
-    cfg = dataclasses.replace(PRESETS[preset], residual=bool(residual))
+    cfg = dataclasses.replace(PRESETS[preset], residual=bool(residual or velocity), velocity=bool(velocity))
     if hidden is not None:
         cfg = dataclasses.replace(cfg, hidden=tuple(hidden))
     if mixtures is not None:
@@ -212,7 +214,7 @@ def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
         "mixtures": int(cfg["mixtures"]),
         "sample_rate": int(checkpoint.get("sample_rate", SAMPLE_RATE)),
         "dataset": checkpoint.get("dataset", {}),
-        "training": {"preset": cfg.get("preset"), "epoch": checkpoint.get("epoch"),
+        "training": {"preset": cfg.get("preset"), "head": head_name(cfg), "epoch": checkpoint.get("epoch"),
                      "best_val_nll": _json_number(checkpoint.get("best_val_nll"))},
         "quantization": quantization,
         "parity": None,
@@ -225,6 +227,14 @@ def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
                          "features": None if prime.get("features") is None
                          else np.asarray(prime["features"], float).tolist()}
     return meta
+
+
+def head_name(cfg: dict) -> str:
+    """How the mixture means are expressed: "velocity" (offsets from constant-velocity extrapolation),
+    "residual" (from the input pose) or "absolute" (export/model.py)."""
+    if cfg.get("velocity"):
+        return "velocity"
+    return "residual" if cfg.get("residual") else "absolute"
 
 
 def _json_number(value):

@@ -54,12 +54,13 @@ def checkpoint_from_onnx(path) -> dict:
         raise UsageError(f"--init: {path} names preset {preset!r}, unknown here")
     features = list(meta.get("features") or FEATURE_NAMES)  # a beat model hears 5, not the preset's 3
     cfg = dataclasses.replace(PRESETS[preset], hidden=tuple(meta["hidden"]), mixtures=int(meta["mixtures"]),
-                              n_inputs=POSE_DIM + len(features))
+                              n_inputs=POSE_DIM + len(features),
+                              velocity=(meta.get("training") or {}).get("head") == "velocity")
     state = {}
     lstms = [n for n in graph.node if n.op_type == "LSTM"]
     if len(lstms) != len(cfg.hidden):
         raise UsageError(f"--init: {path} has {len(lstms)} LSTM layers, its metadata {len(cfg.hidden)}")
-    for k, (node, hidden) in enumerate(zip(lstms, cfg.hidden)):
+    for k, (node, hidden) in enumerate(zip(lstms, cfg.lstm_sizes)):
         w, r = inits[node.input[1]][0], inits[node.input[2]][0]
         b = inits[node.input[3]][0] if len(node.input) > 3 and node.input[3] else np.zeros(8 * hidden, np.float32)
         state[f"lstms.{k}.weight_ih_l0"] = _gates(w, hidden)

@@ -18,6 +18,10 @@ The `val_gen_*` columns are the closed-loop check (export/closed_loop.py): after
 model dances on its own samples from a short prime of validation recordings while hearing their
 features (and, as the control, another recording's); empty when the recordings are too short.
 
+--head velocity: the mixture means as offsets from damped constant-velocity extrapolation instead of
+from the input pose (export/model.py), the head for predicting real motion capture, where constant
+velocity is the baseline to beat; its --pose-noise defaults to 0 (models/default.md has the table).
+
 --auto-condition GT,GEN (Zhou et al. 2018): in every training sequence, GT frames whose input pose
 is the truth alternate with GEN frames whose input pose is the model's own prediction from the
 previous frame, so the model learns to recover from its own errors and must use the audio to know
@@ -61,6 +65,10 @@ from export.train_loop import train
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder (manifest.json, motion/, audio/)")
     parser.add_argument("--preset", default="small", help=f"model size: {', '.join(PRESETS)} (default small)")
+    parser.add_argument("--head", choices=("residual", "velocity"), default="residual",
+                        help="how the mixture means are expressed: offsets from the input pose (default) or from "
+                             "constant-velocity extrapolation (export/model.py); with --init/--resume the "
+                             "checkpoint's")
     parser.add_argument("--features", default=None, metavar="NAME,NAME,...",
                         help="the audio features the model hears, in order (default pulse_clarity,flux_low,"
                              "flux_high, or with --init/--resume the checkpoint's; the beat: add beat_sin,"
@@ -95,8 +103,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="AdamW decoupled weight decay (default 0: plain Adam); regularises a fine-tune on a "
                              "few recordings")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads per process (default 1)")
-    parser.add_argument("--pose-noise", type=float, default=0.003,
-                        help="std of Gaussian noise on input poses, normalised units (default 0.003)")
+    parser.add_argument("--pose-noise", type=float, default=None,
+                        help="std of Gaussian noise on input poses, normalised units (default 0.003; 0 with the "
+                             "velocity head)")
     parser.add_argument("--max-minutes", type=float, default=None,
                         help="wall-clock budget; training ends gracefully when it is spent")
     parser.add_argument("--auto-condition", default=None, metavar="GT,GEN",
@@ -134,7 +143,7 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--lr must be a positive number")
     if not (0 < args.lr_decay <= 1):
         raise UsageError("--lr-decay must be in (0, 1]")
-    if not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):
+    if args.pose_noise is not None and not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):
         raise UsageError("--pose-noise must be a non-negative number")
     if not (args.pose_noise_walk >= 0 and math.isfinite(args.pose_noise_walk)):
         raise UsageError("--pose-noise-walk must be a non-negative number")

@@ -79,6 +79,9 @@ class Run:
         return self.rank == 0
 
 
+POSE_NOISE = 0.003  # normalised units: --pose-noise's default for the residual head (export/train.py says why)
+
+
 @dataclass
 class Recipe:
     """What each update does to its batch: pose noise, drift noise and the GT/GEN cycle."""
@@ -124,7 +127,7 @@ def train(args, feature_names: list[str] | None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] <= progress.epoch] if args.resume else []
     facts = run_facts(args, dataset, windows.norms, feature_names)
-    recipe = make_recipe(args, windows, len(run.loader), device, log)
+    recipe = make_recipe(args, windows, len(run.loader), device, log, cfg)
     status = epoch_loop(run, recipe, progress, rows, facts, t_start)
     if world > 1:
         torch.distributed.destroy_process_group()
@@ -197,7 +200,8 @@ def network_for_run(args, feature_names: list[str], windows: Windows, resume_ckp
     source = resume_ckpt if resume_ckpt is not None else init_ckpt
     cfg = MDRNNConfig(**source["config"]) if source is not None else PRESETS[args.preset]
     if source is None:  # the input width follows the feature list (POSE_DIM pose values + F features)
-        cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names)})
+        cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names),
+                             "velocity": getattr(args, "head", "residual") == "velocity"})
     cfg = MDRNNConfig(**{**asdict(cfg), "dropout": float(args.dropout)})  # a training setting: this run's
     if resume_ckpt is not None and cfg.preset != args.preset:
         raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
@@ -253,7 +257,14 @@ def _assemble_run(args, out: Path, cfg: MDRNNConfig, model: MDRNN, optimizer, wi
     return Run(args, out, cfg, model, net, optimizer, sampler, loader, windows, rank, world, device)
 
 
-def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.device, log) -> Recipe:
+def default_pose_noise(cfg: MDRNNConfig) -> float:
+    """--pose-noise when it is not given: none for the velocity head (measured on real dance: 0.003
+    cost 31 nats/frame, -222 against -253, and lost to constant velocity), POSE_NOISE otherwise."""
+    return 0.0 if cfg.velocity else POSE_NOISE
+
+
+def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.device, log,
+                cfg: MDRNNConfig) -> Recipe:
     """The per-update settings from the options (and the training data, for the drift noise's step)."""
     gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
     warmup_steps = args.auto_condition_warmup * batches_per_epoch
@@ -261,7 +272,9 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     if gen_max:
         log(f"auto-conditioning: {gt_frames} true-input frames, then {gen_max} fed the model's own prediction"
             + (f", ramped over {args.auto_condition_warmup:g} epochs" if warmup_steps > 0 else ""))
-    return Recipe(args.pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
+    pose_noise = default_pose_noise(cfg) if args.pose_noise is None else args.pose_noise
+    log(f"pose noise {pose_noise:g}" + (" (this head's default)" if args.pose_noise is None else ""))
+    return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
                   args.auto_condition_loss)
 
 

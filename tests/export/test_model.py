@@ -117,3 +117,50 @@ def test_set_scales_starts_the_small_model_at_hold_last_pose_level():
     scaled = mdn_nll(pi, mu, sigma, y).item()
     assert scaled < untuned - 100  # sigma ~ the per-frame change instead of ~1
     assert abs(scaled - hold_nll) < 0.2 * abs(hold_nll)
+
+
+VELOCITY = MDRNNConfig(hidden=(80, 16, 8), mixtures=3, preset="tiny", residual=True, velocity=True)
+
+
+def test_velocity_head_forward_equals_steps_and_keeps_the_previous_pose_in_h0():
+    """--head velocity: the previous input pose lives in the last 66 units of h0 (the contract's
+    state, no new graph input), so a T-step forward equals T steps with the state fed back."""
+    torch.manual_seed(2)
+    model = MDRNN(VELOCITY).eval()
+    x = torch.rand(2, 10, VELOCITY.n_inputs)
+    with torch.no_grad():
+        pi, mu, sigma, state = model(x)
+        s = model.zero_state(2)
+        for t in range(10):
+            p_t, m_t, s_t, s = model.step(x[:, t], s)
+            torch.testing.assert_close(m_t, mu[:, t], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(s_t, sigma[:, t], rtol=1e-5, atol=1e-6)
+    assert [h.shape for h, _ in s] == [(2, 80), (2, 16), (2, 8)]
+    torch.testing.assert_close(s[0][0][:, -66:], x[:, -1, :66])  # the delay line: the last input pose
+    assert torch.count_nonzero(s[0][1][:, -66:]) == 0
+    with pytest.raises(ValueError):
+        MDRNNConfig(hidden=(80, 16, 8), velocity=True)  # needs the residual head
+    with pytest.raises(ValueError):
+        MDRNNConfig(hidden=(60, 16, 8), residual=True, velocity=True)  # no room for the delay line
+
+
+def test_untrained_velocity_head_predicts_constant_velocity_and_the_zero_state_holds():
+    """The untrained velocity model's mean is near pose_t + (pose_t - pose_{t-1}) where the residual
+    model's is near pose_t; from the zero state (no previous pose) the first mean is near the pose."""
+    torch.manual_seed(0)
+    t = torch.arange(200, dtype=torch.float32)[:, None]
+    poses = 0.5 + 0.3 * torch.sin(2 * math.pi * t / 45 + torch.arange(66) * 0.1)  # (200, 66) in 0..1
+    frames = torch.cat([poses, torch.zeros(200, 3)], 1)[None]
+    errors = {}
+    for velocity in (False, True):
+        model = MDRNN(MDRNNConfig(hidden=(256, 128, 64), residual=True, standardise=True, velocity=velocity))
+        model.set_scales(frames[0, :-1].numpy(), poses[1:].numpy())
+        with torch.no_grad():
+            pi, mu, _, _ = model(frames[:, :-1])
+        mean = (torch.softmax(pi, -1).unsqueeze(-1) * mu).sum(-2)[0]  # (199, 66)
+        errors[velocity] = (mean[1:] - poses[2:]).abs().mean().item(), (mean[0] - poses[0]).abs().mean().item()
+    cv_error = (2 * poses[1:-1] - poses[:-2] - poses[2:]).abs().mean().item()
+    hold_error = (poses[1:-1] - poses[2:]).abs().mean().item()
+    assert errors[True][0] < 0.5 * hold_error and errors[True][0] < cv_error + 0.2 * hold_error
+    assert errors[False][0] > 0.5 * hold_error
+    assert errors[True][1] < 0.5 * hold_error  # first frame from the zero state: about the pose itself

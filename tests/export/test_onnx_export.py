@@ -181,3 +181,25 @@ def test_residual_head_exports_with_parity_and_mu_follows_the_input_pose(tmp_pat
     # network's own, much smaller, response to the input)
     shift = (mu1 - mu0).mean()
     assert 0.15 < shift < 0.35
+
+
+def test_velocity_head_exports_with_parity_and_extrapolates_through_the_state(tmp_path):
+    """--head velocity in the graph: the contract's inputs and outputs, h0_out's last 66 units the
+    input pose, and mu following constant-velocity extrapolation from the fed-back state."""
+    ckpt = random_checkpoint(preset="small", seed=4, velocity=True)
+    report = export_checkpoint(ckpt, tmp_path / "vel.onnx", parity_steps=100)
+    assert report["parity"]["fp32_max"] <= 1e-4
+    meta = json.loads(onnx.load(str(tmp_path / "vel.onnx")).metadata_props[0].value)
+    assert meta["training"]["head"] == "velocity" and meta["hidden"] == list(HIDDEN)
+    sess = ort.InferenceSession(str(tmp_path / "vel.onnx"), providers=["CPUExecutionProvider"])
+    assert [i.name for i in sess.get_inputs()] == ["frame", *STATE_NAMES]
+    zeros = {name: np.zeros((1, h), np.float32) for name, h in zip(STATE_NAMES, [h for h in HIDDEN for _ in "hc"])}
+    frame = np.full((1, 69), 0.5, np.float32)
+    out = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {"frame": frame, **zeros})))
+    np.testing.assert_array_equal(out["h0_out"][0, -66:], frame[0, :66])
+    state = {name: out[f"{name}_out"] for name in STATE_NAMES}
+    still = sess.run(["mu"], {"frame": frame, **state})[0]
+    moved = frame.copy()
+    moved[0, :66] += 0.05  # 0.05 a frame since the previous one: the mean moves by about 0.1
+    ahead = sess.run(["mu"], {"frame": moved, **state})[0]
+    assert 0.08 < float((ahead - still).mean()) < 0.12

@@ -100,3 +100,23 @@ def test_dropout_acts_in_training_only_and_exports_like_any_checkpoint(base, tmp
     export_checkpoint(saved, tmp_path / "drop.onnx", parity_steps=30)  # parity against torch in eval mode
     assert DancerModel(tmp_path / "drop.onnx").n_features == 3
     assert train_run(data, tmp_path / "x", "--dropout", "1") == 2
+
+
+def test_velocity_head_trains_exports_and_rebuilds_for_init(tmp_path, capsys):
+    """`dancer train --head velocity` writes a velocity checkpoint; its exported model says so in its
+    metadata, and --init rebuilds the same network from the .onnx (delay line and all)."""
+    from export.onnx import export_checkpoint
+    from export.onnx_import import checkpoint_from_onnx
+
+    data = write_tiny_dataset(tmp_path / "d", frames=120)
+    assert train_run(data, tmp_path / "run", "--epochs", "1", "--head", "velocity") == 0
+    assert "pose noise 0 (this head's default)" in capsys.readouterr().out
+    ckpt = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    assert ckpt["config"]["velocity"] is True and ckpt["config"]["residual"] is True
+    export_checkpoint(ckpt, tmp_path / "vel.onnx", parity_steps=50)
+    rebuilt = checkpoint_from_onnx(tmp_path / "vel.onnx")
+    assert rebuilt["config"]["velocity"] is True
+    for k, v in ckpt["model"].items():
+        torch.testing.assert_close(rebuilt["model"][k].float(), v.float(), atol=1e-6, rtol=0)
+    assert train_run(data, tmp_path / "run2", "--epochs", "1", "--init", str(tmp_path / "vel.onnx")) == 0
+    assert torch.load(tmp_path / "run2" / "best.pt", weights_only=True)["config"]["velocity"] is True
