@@ -99,7 +99,10 @@ class DancerModel:
             raise self._fail(f"metadata joints must list {POSE_DIM // N_COORDS} names")
         self.hidden = list(hidden)
         # --head velocity (export/model.py): the last POSE_DIM units of h0 hold the pose fed last
-        self.velocity_head = (meta.get("training") or {}).get("head") == "velocity" and hidden[0] > POSE_DIM
+        training = meta.get("training") or {}
+        self.velocity_head = training.get("head") == "velocity" and hidden[0] > POSE_DIM
+        # trained also without the previous pose (--velocity-dropout > 0): it free-runs without it
+        self.generate_blind = self.velocity_head and float(training.get("velocity_dropout") or 0) > 0
         self.mixtures = int(meta["mixtures"])
         self.n_features = len(meta["features"])
         self.fps = meta["fps"]
@@ -247,6 +250,13 @@ class DancerModel:
             self._allocate(batch)
         for buffer, array in zip(self._states[self._current], arrays):
             np.copyto(buffer, array)
+
+    def forget_previous_pose(self, rows: np.ndarray | slice = slice(None)) -> None:
+        """A velocity-head model's delay line of those rows back to zero ("no previous pose"): the
+        next step predicts from the pose alone, as a generate_blind model free-runs. No-op for
+        other heads."""
+        if self.velocity_head:
+            self._states[self._current][0][rows, -POSE_DIM:] = 0.0
 
     def carry_correction(self, delta_units: np.ndarray, rows: np.ndarray | slice = slice(None)) -> None:
         """A velocity-head model extrapolates from the pose it was fed last, which its delay line

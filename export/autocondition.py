@@ -33,7 +33,7 @@ def mixture_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tenso
 
 
 def autoconditioned_rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_frames: int,
-                            noise: torch.Tensor | None = None, feed: str = "mean"):
+                            noise: torch.Tensor | None = None, feed: str = "mean", blind: torch.Tensor | None = None):
     """Auto-conditioned forward: x (B, T, 69) -> pi_logits (B, T, K), mu (B, T, K, 66), sigma (B, T, K, 66).
 
     Frames cycle GT, GEN: frame t is a GEN frame when t mod (gt + gen) >= gt (frame 0 is always GT).
@@ -50,10 +50,10 @@ def autoconditioned_rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_f
     towards poses that are merely easy to continue from (the scheduled-sampling choice, Bengio et
     al. 2015). GT stretches run as one nn.LSTM call each; only GEN frames step (small preset, batch
     32 x 300 frames, 5,5: 1.7x the plain update's time).
-    With gen_frames == 0 this is exactly `model(x)`.
+    With gen_frames == 0 this is exactly `model(x)`. blind (B,): MDRNN.forward's (--velocity-dropout).
     """
     if gen_frames == 0:
-        pi, mu, sigma, _ = model(x)
+        pi, mu, sigma, _ = model(x, None, blind)
         return pi, mu, sigma
     pis, mus, sigmas = [], [], []
     state = None
@@ -61,7 +61,7 @@ def autoconditioned_rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_f
     t = 0
     while t < n_frames:
         end = min(t + gt_frames, n_frames)
-        pi, mu, sigma, state = model(x[:, t:end], state)
+        pi, mu, sigma, state = model(x[:, t:end], state, blind)
         pis.append(pi), mus.append(mu), sigmas.append(sigma)
         last_pi, last_mu, last_sigma = pi[:, -1], mu[:, -1], sigma[:, -1]
         t = min(end + gen_frames, n_frames)
@@ -72,7 +72,8 @@ def autoconditioned_rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_f
                 pose = mode_mean(last_pi, last_mu).detach()
             if noise is not None and feed != "sample":
                 pose = pose + noise[:, u]
-            last_pi, last_mu, last_sigma, state = model.step(torch.cat([pose, x[:, u, pose.shape[-1]:]], dim=-1), state)
+            last_pi, last_mu, last_sigma, state = model.step(torch.cat([pose, x[:, u, pose.shape[-1]:]], dim=-1), state,
+                                                             blind)
             pis.append(last_pi.unsqueeze(1)), mus.append(last_mu.unsqueeze(1)), sigmas.append(last_sigma.unsqueeze(1))
     return torch.cat(pis, dim=1), torch.cat(mus, dim=1), torch.cat(sigmas, dim=1)
 
@@ -122,8 +123,8 @@ class AutoconditionedRollout(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, x, gt_frames: int, gen_frames: int, noise=None, feed: str = "mean"):
-        return autoconditioned_rollout(self.model, x, gt_frames, gen_frames, noise, feed)
+    def forward(self, x, gt_frames: int, gen_frames: int, noise=None, feed: str = "mean", blind=None):
+        return autoconditioned_rollout(self.model, x, gt_frames, gen_frames, noise, feed, blind)
 
 
 def parse_auto_condition(text: str | None) -> tuple[int, int] | None:

@@ -71,12 +71,13 @@ def free_run(model: MDRNN, recordings, norms, device: torch.device, prime_frames
     pi, mu, sigma, state = model(frames[:, :prime_frames])
     pi, mu, sigma = pi[:, -1], mu[:, -1], sigma[:, -1]
     rows = torch.arange(len(recordings), device=device)
+    blind = torch.ones(len(recordings), dtype=torch.bool, device=device) if model.cfg.generates_blind else None
     poses = []
     for t in range(prime_frames, span):
         k = torch.multinomial(torch.softmax(pi, dim=-1), 1, generator=gen)[:, 0]
         pose = mu[rows, k] + sigma[rows, k] * torch.randn(mu.shape[0], mu.shape[-1], generator=gen, device=device)
         poses.append(pose)
-        pi, mu, sigma, state = model.step(torch.cat([pose, frames[:, t, pose.shape[-1]:]], dim=-1), state)
+        pi, mu, sigma, state = model.step(torch.cat([pose, frames[:, t, pose.shape[-1]:]], dim=-1), state, blind)
     model.train(was_training)
     units = torch.stack(poses, dim=1).cpu().numpy()
     motion = normalise.unit_to_pose(units, norms.pose_min, norms.pose_max).reshape(len(recordings), gen_frames,

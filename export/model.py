@@ -37,6 +37,16 @@ the first layer's H_0 state units are H_0 - 66 LSTM units and a 66-unit delay li
 previous input pose (the last 66 entries of `h0`; those of `c0` stay 0). The graph's inputs and
 outputs, their names and shapes, are unchanged; the zero state means "no previous pose", so the
 first step from it predicts from the pose alone. Layer 1 reads the LSTM's output and the velocity.
+The velocity is damped: each coordinate's carry-over `velocity_gain` is its least-squares value
+in the training data (set_scales), at most VELOCITY_GAIN_MAX.
+
+Free-running, a model that extrapolates the pose it drew last turns its own sampling noise into
+velocity, a random walk (measured: 1.3-4x the dancers' body speed, FID_k 100-230x on real dance).
+`velocity_dropout` (`--velocity-dropout`, 0.5 by default with this head) hides the previous pose
+from that fraction of training windows (`blind` rows: velocity 0, as from the zero state), so the
+same network also predicts from the pose alone; such a model free-runs blind (the engine empties
+the delay line before every generate step) and is told the previous pose when it is fed true
+motion (follow mode, the likelihood tables).
 
 `dropout` (`dancer train --dropout P`, default 0) zeroes a fraction P of each LSTM layer's outputs in
 training only, a regulariser for fine-tuning on a few recordings; the exported graph has none.
@@ -82,6 +92,7 @@ class MDRNNConfig:
     standardise: bool = False  # fixed input z-scores and output scales (buffers, see set_scales)
     dropout: float = 0.0  # fraction of each LSTM layer's outputs zeroed in training; off in eval and ONNX
     velocity: bool = False  # mu relative to constant-velocity extrapolation (needs residual; see module doc)
+    velocity_dropout: float = 0.0  # velocity head: fraction of training windows not told the previous pose
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)  # a checkpoint stores it as a list
@@ -89,6 +100,12 @@ class MDRNNConfig:
             raise ValueError("velocity=True needs residual=True (the offset is from the extrapolated pose)")
         if self.velocity and self.hidden[0] <= self.n_outputs:
             raise ValueError(f"velocity=True needs a first layer wider than {self.n_outputs} (its delay line)")
+
+    @property
+    def generates_blind(self) -> bool:
+        """A velocity model trained also without the previous pose free-runs without it: generation
+        is not told the pose it fed last, so its own sampling noise never becomes velocity."""
+        return self.velocity and self.velocity_dropout > 0
 
     @property
     def lstm_sizes(self) -> tuple[int, ...]:
@@ -179,8 +196,10 @@ class MDRNN(nn.Module):
                 mu = mu * self.out_scale
         return pi_logits, mu, spread + self.cfg.sigma_min
 
-    def forward(self, x: torch.Tensor, state: State | None = None):
-        """x (B, T, n_inputs) -> pi_logits (B, T, K), mu (B, T, K, D), sigma (B, T, K, D), state."""
+    def forward(self, x: torch.Tensor, state: State | None = None, blind: torch.Tensor | None = None):
+        """x (B, T, n_inputs) -> pi_logits (B, T, K), mu (B, T, K, D), sigma (B, T, K, D), state.
+        blind (B,) bool, velocity head only: rows that are not told the previous pose (velocity 0,
+        as from the zero state), for --velocity-dropout; None: every row is."""
         if state is None:
             state = self.zero_state(x.shape[0], x.device)
         new_state: State = []
@@ -188,7 +207,7 @@ class MDRNN(nn.Module):
         velocity = None
         for layer, (lstm, (h0, c0)) in enumerate(zip(self.lstms, state)):
             if layer == 0 and self.cfg.velocity:
-                h, (hn, cn), velocity = self._first_layer_with_delay(lstm, h, x, h0, c0)
+                h, (hn, cn), velocity = self._first_layer_with_delay(lstm, h, x, h0, c0, blind)
             else:
                 h, (hn, cn) = lstm(h, (h0.unsqueeze(0), c0.unsqueeze(0)))
                 hn, cn = hn.squeeze(0), cn.squeeze(0)
@@ -203,7 +222,7 @@ class MDRNN(nn.Module):
         return pi_logits, mu, sigma, new_state
 
     def _first_layer_with_delay(self, lstm: nn.LSTM, h: torch.Tensor, x: torch.Tensor, h0: torch.Tensor,
-                                c0: torch.Tensor):
+                                c0: torch.Tensor, blind: torch.Tensor | None = None):
         """velocity=True's first layer: the LSTM's units, then a delay line of D units holding the
         previous input pose (the last D entries of h0; their c0 entries stay 0). h (B, T, n_inputs)
         standardised inputs, x (B, T, n_inputs) raw -> (layer output (B, T, H_0): the LSTM's output
@@ -215,15 +234,17 @@ class MDRNN(nn.Module):
         pose = x[..., : self.cfg.n_outputs]
         prev = torch.cat([h0[:, n:].unsqueeze(1), pose[:, :-1]], dim=1)
         known = (prev.abs().amax(dim=-1, keepdim=True) > 0).to(pose.dtype)
+        if blind is not None:
+            known = known * (~blind).to(pose.dtype)[:, None, None]
         velocity = known * (pose - prev)
         scaled = velocity / self.out_scale if self.cfg.standardise else velocity
         last = pose[:, -1]
         state = (torch.cat([hn.squeeze(0), last], dim=-1), torch.cat([cn.squeeze(0), torch.zeros_like(last)], dim=-1))
         return torch.cat([out, scaled], dim=-1), state, velocity
 
-    def step(self, x: torch.Tensor, state: State):
+    def step(self, x: torch.Tensor, state: State, blind: torch.Tensor | None = None):
         """One frame: x (B, n_inputs) -> pi_logits (B, K), mu (B, K, D), sigma (B, K, D), state."""
-        pi_logits, mu, sigma, new_state = self.forward(x.unsqueeze(1), state)
+        pi_logits, mu, sigma, new_state = self.forward(x.unsqueeze(1), state, blind)
         return pi_logits.squeeze(1), mu.squeeze(1), sigma.squeeze(1), new_state
 
 

@@ -55,7 +55,8 @@ def checkpoint_from_onnx(path) -> dict:
     features = list(meta.get("features") or FEATURE_NAMES)  # a beat model hears 5, not the preset's 3
     cfg = dataclasses.replace(PRESETS[preset], hidden=tuple(meta["hidden"]), mixtures=int(meta["mixtures"]),
                               n_inputs=POSE_DIM + len(features),
-                              velocity=(meta.get("training") or {}).get("head") == "velocity")
+                              velocity=(meta.get("training") or {}).get("head") == "velocity",
+                              velocity_dropout=float((meta.get("training") or {}).get("velocity_dropout") or 0.0))
     state = {}
     lstms = [n for n in graph.node if n.op_type == "LSTM"]
     if len(lstms) != len(cfg.hidden):

@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how the mixture means are expressed: offsets from the input pose (default) or from "
                              "constant-velocity extrapolation (export/model.py); with --init/--resume the "
                              "checkpoint's")
+    parser.add_argument("--velocity-dropout", type=float, default=None, metavar="P",
+                        help="velocity head: the fraction of training windows not told the previous pose, so the "
+                             "model also predicts without it; above 0 the model free-runs that way (default 0.5)")
     parser.add_argument("--features", default=None, metavar="NAME,NAME,...",
                         help="the audio features the model hears, in order (default pulse_clarity,flux_low,"
                              "flux_high, or with --init/--resume the checkpoint's; the beat: add beat_sin,"
@@ -143,6 +146,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--lr must be a positive number")
     if not (0 < args.lr_decay <= 1):
         raise UsageError("--lr-decay must be in (0, 1]")
+    if args.velocity_dropout is not None and not 0 <= args.velocity_dropout < 1:
+        raise UsageError("--velocity-dropout must be in [0, 1)")
     if args.pose_noise is not None and not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):
         raise UsageError("--pose-noise must be a non-negative number")
     if not (args.pose_noise_walk >= 0 and math.isfinite(args.pose_noise_walk)):

@@ -80,6 +80,10 @@ class Run:
 
 
 POSE_NOISE = 0.003  # normalised units: --pose-noise's default for the residual head (export/train.py says why)
+# --velocity-dropout's default: half the windows see no previous pose, so the velocity model also
+# predicts from the pose alone, which is how it free-runs (measured on real dance: FID_k 3x the
+# recordings' instead of 100x, still beating constant velocity when told the previous pose)
+VELOCITY_DROPOUT = 0.5
 
 
 @dataclass
@@ -93,6 +97,7 @@ class Recipe:
     warmup_steps: float  # updates over which GEN ramps up to gen_max
     feed: str  # what a GEN frame is fed: "mean" or "sample"
     gen_loss: str  # how GEN frames are scored: "nll", "mse" or "nll-held"
+    velocity_dropout: float = 0.0  # velocity head: the fraction of windows not told the previous pose
 
 
 def train(args, feature_names: list[str] | None) -> int:
@@ -202,7 +207,8 @@ def network_for_run(args, feature_names: list[str], windows: Windows, resume_ckp
     if source is None:  # the input width follows the feature list (POSE_DIM pose values + F features)
         cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names),
                              "velocity": getattr(args, "head", "residual") == "velocity"})
-    cfg = MDRNNConfig(**{**asdict(cfg), "dropout": float(args.dropout)})  # a training setting: this run's
+    cfg = MDRNNConfig(**{**asdict(cfg), "dropout": float(args.dropout),  # training settings: this run's
+                         "velocity_dropout": velocity_dropout_for(args, cfg, source is not None)})
     if resume_ckpt is not None and cfg.preset != args.preset:
         raise UsageError(f"--resume: {out / 'last.pt'} holds preset {cfg.preset!r}, not {args.preset!r}")
     model = MDRNN(cfg)
@@ -257,9 +263,21 @@ def _assemble_run(args, out: Path, cfg: MDRNNConfig, model: MDRNN, optimizer, wi
     return Run(args, out, cfg, model, net, optimizer, sampler, loader, windows, rank, world, device)
 
 
+def velocity_dropout_for(args, cfg: MDRNNConfig, from_checkpoint: bool) -> float:
+    """--velocity-dropout, or its default: a resumed or fine-tuned checkpoint's own value (how it
+    free-runs), else VELOCITY_DROPOUT for the velocity head; always 0 for the other heads."""
+    if not cfg.velocity:
+        return 0.0
+    if args.velocity_dropout is not None:
+        return float(args.velocity_dropout)
+    return float(cfg.velocity_dropout) if from_checkpoint else VELOCITY_DROPOUT
+
+
 def default_pose_noise(cfg: MDRNNConfig) -> float:
     """--pose-noise when it is not given: none for the velocity head (measured on real dance: 0.003
-    cost 31 nats/frame, -222 against -253, and lost to constant velocity), POSE_NOISE otherwise."""
+    cost 31 nats/frame, -222 against -253, and lost to constant velocity; on the synthetic set, on
+    the blind windows alone, it made the free run slower, FID_k 3.3x against 1.8x after 4 epochs),
+    POSE_NOISE otherwise."""
     return 0.0 if cfg.velocity else POSE_NOISE
 
 
@@ -275,7 +293,7 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     pose_noise = default_pose_noise(cfg) if args.pose_noise is None else args.pose_noise
     log(f"pose noise {pose_noise:g}" + (" (this head's default)" if args.pose_noise is None else ""))
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
-                  args.auto_condition_loss)
+                  args.auto_condition_loss, cfg.velocity_dropout)
 
 
 # --- the loop ------------------------------------------------------------------------------------
@@ -343,7 +361,8 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
     x (B, T, POSE_DIM + F) inputs, y (B, T, POSE_DIM) next poses, normalised."""
     x, noise = add_pose_noise(x, recipe.pose_noise, recipe.walk_scale, run.device)
     gen_now = gen_frames_at(step, recipe.gen_max, recipe.warmup_steps)
-    pi, mu, sigma = run.net(x, recipe.gt_frames, gen_now, noise, recipe.feed)
+    blind = torch.rand(x.shape[0], device=run.device) < recipe.velocity_dropout if recipe.velocity_dropout else None
+    pi, mu, sigma = run.net(x, recipe.gt_frames, gen_now, noise, recipe.feed, blind)
     gen = gen_mask(y.shape[1], recipe.gt_frames, gen_now, run.device) if gen_now else None
     # nll-held's value is the NLL of every frame (only its gradient differs): one pass gives both
     held = recipe.gen_loss == "nll-held" and gen_now

@@ -17,13 +17,26 @@ from engine.sampler import MixtureSampler
 pytest.importorskip("torch")
 
 
-@pytest.fixture(scope="module")
-def velocity_model_path(tmp_path_factory):
+def _velocity_model(tmp_path_factory, velocity_dropout: float):
     from export.onnx import export_checkpoint, random_checkpoint
 
-    path = tmp_path_factory.mktemp("models") / "velocity.onnx"
-    export_checkpoint(random_checkpoint("small", seed=5, velocity=True), path, parity_steps=50)
+    ckpt = random_checkpoint("small", seed=5, velocity=True)
+    ckpt["config"] = {**ckpt["config"], "velocity_dropout": velocity_dropout}
+    path = tmp_path_factory.mktemp("models") / f"velocity_{velocity_dropout}.onnx"
+    export_checkpoint(ckpt, path, parity_steps=50)
     return path
+
+
+@pytest.fixture(scope="module")
+def velocity_model_path(tmp_path_factory):
+    """A velocity model that free-runs told its previous pose (trained with --velocity-dropout 0)."""
+    return _velocity_model(tmp_path_factory, 0.0)
+
+
+@pytest.fixture(scope="module")
+def blind_model_path(tmp_path_factory):
+    """A velocity model trained with --velocity-dropout 0.5: it free-runs without the previous pose."""
+    return _velocity_model(tmp_path_factory, 0.5)
 
 
 def _frames(model: DancerModel, n: int, seed: int) -> np.ndarray:
@@ -35,7 +48,7 @@ def test_a_carried_correction_is_what_feeding_the_corrected_pose_would_have_been
     """Up to the LSTM units' memory of the uncorrected pose (a 1e-5 effect): the velocity, which
     is what the correction would otherwise turn into motion, is the corrected pose's."""
     a, b = DancerModel(velocity_model_path), DancerModel(velocity_model_path)
-    assert a.velocity_head
+    assert a.velocity_head and not a.generate_blind
     frames = _frames(a, 2, 0)
     delta = np.random.default_rng(1).normal(0, 0.05, (1, POSE_DIM)).astype(np.float32)
     a.step(frames[0])
@@ -84,3 +97,29 @@ def test_the_engine_feeds_the_keepers_correction_into_the_delay_line(velocity_mo
         np.testing.assert_allclose(fed_next - delay, draws[-1] - fed_now, atol=1e-5)
         corrected += int(np.abs(fed_next - draws[-1]).max() > 1e-4)
     assert corrected >= 15  # the bone lock and keeper moved many draws: the check had work to do
+
+
+def test_a_blind_model_generates_without_its_previous_pose_and_follows_with_it(blind_model_path):
+    """Every generate-mode step of a --velocity-dropout model starts from an empty delay line (its
+    own draws' noise never becomes velocity); in follow mode, fed the recording, it keeps it."""
+    model = DancerModel(blind_model_path)
+    assert model.velocity_head and model.generate_blind
+    seen = []
+    step = model.step
+
+    def recording_step(frame):  # a spy: the delay line each real step is called with
+        seen.append(model.state[0][:, -POSE_DIM:].copy())
+        return step(frame)
+
+    model.step = recording_step
+    feats = np.array([0.5, 1.0, 1.0])
+    for mode in ("generate", "follow"):
+        engine = Engine(model, MixtureSampler(seed=0), mode=mode)
+        seen.clear()
+        for _ in range(10):
+            engine.step(feats)
+        delays = np.abs(np.concatenate(seen[1:])).max(axis=1)
+        if mode == "generate":
+            assert np.all(delays == 0.0)
+        else:
+            assert np.all(delays > 0.0)

@@ -59,22 +59,29 @@ def test_paper_preset_has_8_5_million_parameters():
     assert small * 4 < 4e6  # the shipped default stays a few MB of fp32
 
 
-def test_forward_over_T_equals_T_steps():
-    torch.manual_seed(1)
-    model = MDRNN(TINY).eval()
-    x = torch.rand(2, 12, TINY.n_inputs)
+def _forward_equals_steps(cfg: MDRNNConfig, frames: int, seed: int):
+    """Runs cfg's untrained model over random frames both ways, asserts they agree; -> (x, outputs
+    of the forward (pi, mu, sigma, state), the state after the steps)."""
+    torch.manual_seed(seed)
+    model = MDRNN(cfg).eval()
+    x = torch.rand(2, frames, cfg.n_inputs)
     with torch.no_grad():
         pi, mu, sigma, state = model(x)
         s = model.zero_state(2)
-        for t in range(12):
+        for t in range(frames):
             p_t, m_t, s_t, s = model.step(x[:, t], s)
             torch.testing.assert_close(p_t, pi[:, t], rtol=1e-5, atol=1e-6)
             torch.testing.assert_close(m_t, mu[:, t], rtol=1e-5, atol=1e-6)
             torch.testing.assert_close(s_t, sigma[:, t], rtol=1e-5, atol=1e-6)
-    assert len(s) == 3 and [h.shape for h, _ in s] == [(2, 24), (2, 16), (2, 8)]
     for (h1, c1), (h2, c2) in zip(s, state):
         torch.testing.assert_close(h1, h2, rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(c1, c2, rtol=1e-5, atol=1e-6)
+    return x, (pi, mu, sigma, state), s
+
+
+def test_forward_over_T_equals_T_steps():
+    _, (pi, mu, sigma, _), s = _forward_equals_steps(TINY, 12, seed=1)
+    assert len(s) == 3 and [h.shape for h, _ in s] == [(2, 24), (2, 16), (2, 8)]
     assert pi.shape == (2, 12, 3) and mu.shape == (2, 12, 3, 66) and (sigma > 0).all()
 
 
@@ -125,16 +132,7 @@ VELOCITY = MDRNNConfig(hidden=(80, 16, 8), mixtures=3, preset="tiny", residual=T
 def test_velocity_head_forward_equals_steps_and_keeps_the_previous_pose_in_h0():
     """--head velocity: the previous input pose lives in the last 66 units of h0 (the contract's
     state, no new graph input), so a T-step forward equals T steps with the state fed back."""
-    torch.manual_seed(2)
-    model = MDRNN(VELOCITY).eval()
-    x = torch.rand(2, 10, VELOCITY.n_inputs)
-    with torch.no_grad():
-        pi, mu, sigma, state = model(x)
-        s = model.zero_state(2)
-        for t in range(10):
-            p_t, m_t, s_t, s = model.step(x[:, t], s)
-            torch.testing.assert_close(m_t, mu[:, t], rtol=1e-5, atol=1e-6)
-            torch.testing.assert_close(s_t, sigma[:, t], rtol=1e-5, atol=1e-6)
+    x, _, s = _forward_equals_steps(VELOCITY, 10, seed=2)
     assert [h.shape for h, _ in s] == [(2, 80), (2, 16), (2, 8)]
     torch.testing.assert_close(s[0][0][:, -66:], x[:, -1, :66])  # the delay line: the last input pose
     assert torch.count_nonzero(s[0][1][:, -66:]) == 0
@@ -164,3 +162,26 @@ def test_untrained_velocity_head_predicts_constant_velocity_and_the_zero_state_h
     assert errors[True][0] < 0.5 * hold_error and errors[True][0] < cv_error + 0.2 * hold_error
     assert errors[False][0] > 0.5 * hold_error
     assert errors[True][1] < 0.5 * hold_error  # first frame from the zero state: about the pose itself
+
+
+def test_a_blind_row_predicts_as_a_free_run_that_forgets_the_previous_pose_each_step():
+    """--velocity-dropout trains rows with blind=True; the engine free-runs such a model by zeroing
+    its delay line before every step (DancerModel.forget_previous_pose). The two must be the same
+    function, and a blind row must differ from a seeing one (the velocity is really withheld)."""
+    torch.manual_seed(3)
+    model = MDRNN(VELOCITY).eval()
+    x = torch.rand(2, 8, VELOCITY.n_inputs)
+    blind = torch.tensor([True, False])
+    with torch.no_grad():
+        _, mu, _, _ = model(x, blind=blind)
+        s = model.zero_state(2)
+        for t in range(8):
+            h0, c0 = s[0]
+            h0 = h0.clone()
+            h0[0, -66:] = 0.0  # row 0 forgets; row 1 keeps its previous pose
+            s = [(h0, c0), *s[1:]]
+            _, m_t, _, s = model.step(x[:, t], s)
+            torch.testing.assert_close(m_t, mu[:, t], rtol=1e-5, atol=1e-6)
+        _, seeing, _, _ = model(x)
+    torch.testing.assert_close(seeing[1], mu[1])
+    assert (seeing[0, 1:] - mu[0, 1:]).abs().max() > 1e-3

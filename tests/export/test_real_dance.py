@@ -3,7 +3,8 @@ skipped where it is absent) cut by time into six 10.5 s recordings with syntheti
 train, one to validate, one held out. Real motion capture at 30 Hz is smooth, so constant-velocity
 extrapolation is the baseline to beat (docs/datasets.md): the velocity head must beat it on the
 held-out part; the residual head, trained the same way, does not (measured: -182 against -229
-nats/frame), which is what makes this test able to fail."""
+nats/frame), which is what makes this test able to fail. Free-running, the velocity model is not
+told its previous pose (--velocity-dropout's default), and must dance near the recordings."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def bandai_set(tmp_path_factory):
 def test_velocity_head_beats_constant_velocity_on_held_out_real_dance(bandai_set):
     run, model, report = bandai_set / "run", bandai_set / "vel.onnx", bandai_set / "report"
     assert cli.main(["train", "--data", str(bandai_set / "ds"), "--out", str(run), "--seq-len", "100",
-                     "--stride", "5", "--epochs", "6", "--head", "velocity", "--pose-noise", "0"]) == 0
+                     "--stride", "5", "--epochs", "6", "--head", "velocity"]) == 0
     assert cli.main(["export", str(run / "best.pt"), "--out", str(model), "--no-card"]) == 0
     assert cli.main(["evaluate", "--model", str(model), "--data", str(bandai_set / "ds"), "--out", str(report),
                      "--seeds", "1", "--stability-seconds", "0", "--seconds", "10"]) == 0
@@ -49,5 +50,7 @@ def test_velocity_head_beats_constant_velocity_on_held_out_real_dance(bandai_set
     nll = result["conditions"]["own"]["follow"]["nll"]["mean"]
     cv = result["baselines"]["constant_velocity"]["nll"]["mean"]
     assert nll < cv - 5, (nll, cv)
-    # and it does not fold in generation: the keeper and the reset rule leave no collapsed frame
+    # and it dances: no collapsed frame, and its motion near the recordings' (free-running told its
+    # previous pose, the same model was at 100-230x; without --velocity-dropout's blind runs, measured)
     assert result["headline"]["own"]["collapsed_fraction"] <= 0.01
+    assert result["headline"]["own"]["fid_k_ratio"] < 20

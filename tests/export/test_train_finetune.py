@@ -113,10 +113,23 @@ def test_velocity_head_trains_exports_and_rebuilds_for_init(tmp_path, capsys):
     assert "pose noise 0 (this head's default)" in capsys.readouterr().out
     ckpt = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
     assert ckpt["config"]["velocity"] is True and ckpt["config"]["residual"] is True
+    assert ckpt["config"]["velocity_dropout"] == 0.5  # the head's default: it then free-runs blind
     export_checkpoint(ckpt, tmp_path / "vel.onnx", parity_steps=50)
+    from engine.model import DancerModel
+    assert DancerModel(tmp_path / "vel.onnx").generate_blind
     rebuilt = checkpoint_from_onnx(tmp_path / "vel.onnx")
     assert rebuilt["config"]["velocity"] is True
     for k, v in ckpt["model"].items():
         torch.testing.assert_close(rebuilt["model"][k].float(), v.float(), atol=1e-6, rtol=0)
     assert train_run(data, tmp_path / "run2", "--epochs", "1", "--init", str(tmp_path / "vel.onnx")) == 0
     assert torch.load(tmp_path / "run2" / "best.pt", weights_only=True)["config"]["velocity"] is True
+
+
+def test_velocity_dropout_zero_and_bad_values(tmp_path, capsys):
+    data = write_tiny_dataset(tmp_path / "d", frames=120)
+    assert train_run(data, tmp_path / "run", "--epochs", "1", "--head", "velocity", "--velocity-dropout", "0") == 0
+    assert torch.load(tmp_path / "run" / "best.pt", weights_only=True)["config"]["velocity_dropout"] == 0.0
+    assert train_run(data, tmp_path / "run1", "--epochs", "1", "--init", str(tmp_path / "run" / "best.pt")) == 0
+    assert torch.load(tmp_path / "run1" / "best.pt", weights_only=True)["config"]["velocity_dropout"] == 0.0  # kept
+    assert train_run(data, tmp_path / "run2", "--head", "velocity", "--velocity-dropout", "1") == 2
+    assert "--velocity-dropout must be in [0, 1)" in capsys.readouterr().err
