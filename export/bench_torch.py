@@ -19,6 +19,7 @@ import os
 import numpy as np
 
 from engine import bench as engine_bench
+from engine.contract import POSE_DIM
 
 PARITY_STEPS = 20  # export check steps for --preset models (the export's own check, kept short)
 
@@ -41,6 +42,7 @@ class TorchStep:
         self.pose_min, self.pose_max = onnx_model.pose_min, onnx_model.pose_max
         self.bone_lengths = onnx_model.bone_lengths
         self.body_bounds = onnx_model.body_bounds
+        self.velocity_head, self.generate_blind = onnx_model.velocity_head, onnx_model.generate_blind
         self.batch = 0
         self.reset(batch=onnx_model.batch)
 
@@ -66,6 +68,18 @@ class TorchStep:
         t = [self.torch.from_numpy(np.array(a, np.float32)) for a in arrays]
         self.batch = t[0].shape[0]
         self._state = [(t[i], t[i + 1]) for i in range(0, len(t), 2)]
+
+    def forget_previous_pose(self, rows=slice(None)) -> None:
+        """As DancerModel.forget_previous_pose, on the torch state."""
+        if self.velocity_head:
+            index = self.torch.from_numpy(np.asarray(rows)) if isinstance(rows, np.ndarray) else rows
+            self._state[0][0][index, -POSE_DIM:] = 0.0
+
+    def carry_correction(self, delta_units: np.ndarray, rows=slice(None)) -> None:
+        """As DancerModel.carry_correction, on the torch state."""
+        if self.velocity_head:
+            index = self.torch.from_numpy(np.asarray(rows)) if isinstance(rows, np.ndarray) else rows
+            self._state[0][0][index, -POSE_DIM:] += self.torch.from_numpy(np.asarray(delta_units, np.float32))
 
     def step(self, frame: np.ndarray):
         """frame (B, 66 + F) float32 -> (pi_logits (B, K), mu (B, K, 66), sigma (B, K, 66)) numpy."""
