@@ -438,7 +438,7 @@ class Engine:
         if self.steer is not None:
             poses, steered = self.steer.apply(poses)
             self.stats["steered"] += int(steered.sum())
-        if self.model.velocity_head and not self.model.generate_blind and self.mode != "follow":
+        if self.model.carries_corrections and self.mode != "follow":
             # what is fed next is poses, not the draw: the delay line takes the same correction
             delta = pose_to_unit(poses, self.model.pose_min, self.model.pose_max) - units
             finite = np.isfinite(delta).all(axis=1)
@@ -470,8 +470,7 @@ class Engine:
             self.follow_index += 1
         else:
             pose_in = self.model_poses
-            if self.model.generate_blind:  # its own draws' noise must not become velocity
-                self.model.forget_previous_pose()
+            self.model.forget_previous_pose()  # a blind model: its draws' noise must not become velocity
         frame = self.model.encode(pose_in, np.broadcast_to(feats, (self.dancers, len(feats))))
         pi, mu, sigma = self.model.step(frame)
         self._marks[0] = time.perf_counter()

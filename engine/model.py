@@ -101,8 +101,10 @@ class DancerModel:
         # --head velocity (export/model.py): the last POSE_DIM units of h0 hold the pose fed last
         training = meta.get("training") or {}
         self.velocity_head = training.get("head") == "velocity" and hidden[0] > POSE_DIM
-        # trained also without the previous pose (--velocity-dropout > 0): it free-runs without it
+        # trained also without the previous pose (--velocity-dropout > 0): it free-runs without it;
+        # otherwise a free run's corrections to a draw go into the delay line (carry_correction)
         self.generate_blind = self.velocity_head and float(training.get("velocity_dropout") or 0) > 0
+        self.carries_corrections = self.velocity_head and not self.generate_blind
         self.mixtures = int(meta["mixtures"])
         self.n_features = len(meta["features"])
         self.fps = meta["fps"]
@@ -252,10 +254,10 @@ class DancerModel:
             np.copyto(buffer, array)
 
     def forget_previous_pose(self, rows: np.ndarray | slice = slice(None)) -> None:
-        """A velocity-head model's delay line of those rows back to zero ("no previous pose"): the
-        next step predicts from the pose alone, as a generate_blind model free-runs. No-op for
-        other heads."""
-        if self.velocity_head:
+        """Before a free-running step: a generate_blind model's delay line of those rows back to
+        zero ("no previous pose"), so the step predicts from the pose alone, as it was trained to.
+        No-op for every other model."""
+        if self.generate_blind:
             self._states[self._current][0][rows, -POSE_DIM:] = 0.0
 
     def carry_correction(self, delta_units: np.ndarray, rows: np.ndarray | slice = slice(None)) -> None:
@@ -263,8 +265,8 @@ class DancerModel:
         holds. When what the next step is fed is a corrected draw (the bone lock, the body keeper),
         the same correction delta_units (R, 66) goes into the delay line of those rows, so the model's
         velocity stays the draw's: otherwise every correction is extrapolated as motion (measured:
-        the keeper's pulls tripled the body speed). No-op for other heads."""
-        if self.velocity_head:
+        the keeper's pulls tripled the body speed). No-op unless carries_corrections."""
+        if self.carries_corrections:
             self._states[self._current][0][rows, -POSE_DIM:] += delta_units
 
     def step(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -43,6 +43,7 @@ class TorchStep:
         self.bone_lengths = onnx_model.bone_lengths
         self.body_bounds = onnx_model.body_bounds
         self.velocity_head, self.generate_blind = onnx_model.velocity_head, onnx_model.generate_blind
+        self.carries_corrections = onnx_model.carries_corrections
         self.batch = 0
         self.reset(batch=onnx_model.batch)
 
@@ -69,17 +70,19 @@ class TorchStep:
         self.batch = t[0].shape[0]
         self._state = [(t[i], t[i + 1]) for i in range(0, len(t), 2)]
 
+    def _rows(self, rows):
+        """A row selection (slice, or numpy index or mask) for indexing the torch state."""
+        return self.torch.from_numpy(np.asarray(rows)) if isinstance(rows, np.ndarray) else rows
+
     def forget_previous_pose(self, rows=slice(None)) -> None:
         """As DancerModel.forget_previous_pose, on the torch state."""
-        if self.velocity_head:
-            index = self.torch.from_numpy(np.asarray(rows)) if isinstance(rows, np.ndarray) else rows
-            self._state[0][0][index, -POSE_DIM:] = 0.0
+        if self.generate_blind:
+            self._state[0][0][self._rows(rows), -POSE_DIM:] = 0.0
 
     def carry_correction(self, delta_units: np.ndarray, rows=slice(None)) -> None:
         """As DancerModel.carry_correction, on the torch state."""
-        if self.velocity_head:
-            index = self.torch.from_numpy(np.asarray(rows)) if isinstance(rows, np.ndarray) else rows
-            self._state[0][0][index, -POSE_DIM:] += self.torch.from_numpy(np.asarray(delta_units, np.float32))
+        if self.carries_corrections:
+            self._state[0][0][self._rows(rows), -POSE_DIM:] += self.torch.from_numpy(np.asarray(delta_units, np.float32))
 
     def step(self, frame: np.ndarray):
         """frame (B, 66 + F) float32 -> (pi_logits (B, K), mu (B, K, 66), sigma (B, K, 66)) numpy."""

@@ -59,7 +59,7 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
         frame[:nf] = follow_frames[:, t]
         frame[nf:, :n_dim] = fed[:, t]
         frame[nf:, n_dim:] = gen_features[:, t]
-        if model.generate_blind and t >= P:  # fed its own draw: free-running as the engine does
+        if t >= P:  # the generate rows are fed their own draws: free-running as the engine does
             model.forget_previous_pose(slice(nf, None))
         pi, mu, sigma = model.step(frame)
         if nf:
@@ -74,7 +74,7 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
                 out["steered"] += steered[n_follow_samples:]
         finite = np.isfinite(draw_m).all(axis=1)
         fed_units = pose_to_unit(draw_m[finite], model.pose_min, model.pose_max)  # what is stored and fed
-        if model.velocity_head and not model.generate_blind and t + 1 >= P:  # fed the corrected draw: so is the delay line
+        if model.carries_corrections and t + 1 >= P:  # fed the corrected draw: so is the delay line
             on = finite.copy()
             on[:n_follow_samples] = False
             model.carry_correction((fed_units - draw[finite])[on[finite]], np.flatnonzero(on) - n_follow_samples + nf)

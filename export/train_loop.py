@@ -206,7 +206,7 @@ def network_for_run(args, feature_names: list[str], windows: Windows, resume_ckp
     cfg = MDRNNConfig(**source["config"]) if source is not None else PRESETS[args.preset]
     if source is None:  # the input width follows the feature list (POSE_DIM pose values + F features)
         cfg = MDRNNConfig(**{**asdict(cfg), "n_inputs": POSE_DIM + len(feature_names),
-                             "velocity": getattr(args, "head", "residual") == "velocity"})
+                             "velocity": args.head == "velocity"})
     cfg = MDRNNConfig(**{**asdict(cfg), "dropout": float(args.dropout),  # training settings: this run's
                          "velocity_dropout": velocity_dropout_for(args, cfg, source is not None)})
     if resume_ckpt is not None and cfg.preset != args.preset:
