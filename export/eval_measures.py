@@ -291,6 +291,9 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
     collapsed: frames whose body shape breaks the plausibility rule (engine.plausibility, with
     `body_bounds` from engine.plausibility.limits; 0 when None).
     stable: finite, in range >= 99 % of frames, collapsed <= COLLAPSED_MAX_FRACTION, never frozen or exploded.
+    first_bad_s: seconds to the first frame that is not finite, out of range or collapsed (the run's
+    length when there is none): a graded measure where `stable` is 0 for every model (a bare model
+    that falls after 9 s and one that falls after 5 min are both unstable).
     """
     m = _motion(motion)
     flat = m.reshape(len(m), POSE_DIM)
@@ -308,9 +311,12 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
     max_abs = float(np.abs(safe).max())
     exploded = (not finite) or max_abs > EXPLODE_M or bool(fast.any())
     collapsed = 0.0
+    good = in_range & np.isfinite(flat).all(axis=1)
     if body_bounds is not None:
         from engine.plausibility import plausible
-        collapsed = float(1.0 - plausible(flat, body_bounds).mean())
+        body_ok = plausible(flat, body_bounds)
+        collapsed = float(1.0 - body_ok.mean())
+        good &= body_ok
     return {
         "seconds": len(m) / fps,
         "finite": finite,
@@ -320,6 +326,7 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
         "frozen_windows": int(frozen.sum()),
         "exploded": bool(exploded),
         "collapsed_fraction": collapsed,
+        "first_bad_s": float((np.argmin(good) if not good.all() else len(good)) / fps),
         "stable": bool(finite and in_range.mean() >= 0.99 and collapsed <= COLLAPSED_MAX_FRACTION
                        and not frozen.any() and not exploded),
     }

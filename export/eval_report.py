@@ -45,6 +45,7 @@ def headline(report: dict) -> dict:
     the engine's rules: {condition: {resets_per_min, collapsed_fraction, steered_fraction, fid_k, fid_k_ratio,
     hand_speed_ratio, body_speed_ratio, coupling_ratio: {key: generated r / dataset r},
     beat_align, beat_align_offbeat, stable_runs: "k/n" (the bare model's long free run),
+    first_bad_s (its median seconds to the first bad frame),
     long_resets_per_min (the same long run under the engine's rules)}}.
     Ratios are against the recordings (speeds, FID_k of training vs test recordings) and the
     dataset's documented couplings; None where undefined (no beats, no coupling, silence)."""
@@ -65,6 +66,8 @@ def headline(report: dict) -> dict:
             row["coupling_ratio"][key] = _ratio(spread_mean(g.get(key)), true_r(cp))
         runs = (st["conditions"].get(c) or {}).get("runs")
         row["stable_runs"] = f"{sum(r['stable'] for r in runs)}/{len(runs)}" if runs else None
+        row["first_bad_s"] = (float(np.median([r["first_bad_s"] for r in runs]))
+                              if runs and all("first_bad_s" in r for r in runs) else None)
         long_run = (st["conditions"].get(c) or {}).get("engine") or {}
         row["long_resets_per_min"] = spread_mean(long_run.get("resets_per_min"))
         out[c] = row
@@ -163,8 +166,14 @@ def findings(report: dict) -> list[str]:
     st = report.get("stability")
     if st:
         bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
-        lines.append(f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): " + ("every run stayed in range, neither froze nor exploded."
-                     if not bad else f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}."))
+        text = (f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): "
+                + ("every run stayed in range, neither froze nor exploded." if not bad else
+                   f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}"))
+        firsts = {c: [r.get("first_bad_s") for r in st["conditions"][c]["runs"]] for c in bad}
+        if bad and all(None not in v for v in firsts.values()):
+            text += "; median seconds to the first bad frame: " + ", ".join(
+                f"{c} {np.median(v):.1f}" for c, v in firsts.items())
+        lines.append(text + ("." if bad else ""))
     return lines
 
 
@@ -215,12 +224,13 @@ def report_markdown(report: dict) -> str:
     if report.get("stability"):
         s = report["stability"]
         lines += [f"## Free running ({s['seconds'] / 60:.1f} min, {s['seeds']} seeds, primed by {s['prime_recording']})", "",
-                  "| condition | stable runs | in range | collapsed | frozen windows | exploded | max |coord| (m) |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| condition | stable runs | in range | collapsed | first bad frame (s, each run) | frozen windows | exploded | max |coord| (m) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for c, v in s["conditions"].items():
             runs = v["runs"]
             lines.append(f"| {CONDITION_LABELS[c]} | {sum(r['stable'] for r in runs)}/{len(runs)} | "
                          f"{_fmt(v['in_range_fraction'], 3)} | {_fmt(v.get('collapsed_fraction'), 3)} | "
+                         f"{_first_bad(runs)} | "
                          f"{sum(r['frozen_windows'] for r in runs)} | "
                          f"{sum(r['exploded'] for r in runs)} | {max(r['max_abs_m'] for r in runs):.2f} |")
         lines.append("")
@@ -231,6 +241,11 @@ def report_markdown(report: dict) -> str:
         lines.append("(no training metrics found: pass --metrics RUN_DIR/metrics.csv for learning curves)")
     lines += ["", f"Took {report['timing_s']['total']:.0f} s (rollout {report['timing_s']['rollout']:.0f} s).", ""]
     return "\n".join(lines)
+
+
+def _first_bad(runs: list[dict]) -> str:
+    """Each run's seconds to its first bad frame, "–" for reports written before the measure."""
+    return ", ".join(f"{r['first_bad_s']:.1f}" for r in runs) if all("first_bad_s" in r for r in runs) else "–"
 
 
 def headline_markdown(report: dict) -> list[str]:
@@ -256,6 +271,7 @@ def headline_markdown(report: dict) -> list[str]:
               f"{h['beat_align']:.2f} / {num(h['beat_align_offbeat'])}")]
     if st:
         rows.append((f"bare model, {st['seconds'] / 60:.0f} min free run: stable runs", lambda h: h["stable_runs"] or "–"))
+        rows.append(("bare model: seconds to its first bad frame (median)", lambda h: num(h.get("first_bad_s"), 1)))
         rows.append((f"{st['seconds'] / 60:.0f} min under the engine's rules: resets per minute",
                      lambda h: num(h.get("long_resets_per_min"))))
     lines = ["## Headline: free-running `generate` mode under the engine's rules", "",

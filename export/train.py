@@ -28,6 +28,11 @@ previous frame, so the model learns to recover from its own errors and must use 
 where the dance goes (export/autocondition.py). --auto-condition-warmup E ramps GEN from 0 to its
 value linearly over the first E epochs' worth of updates.
 
+--recovery P (export/recovery.py): in that fraction of the windows the body is knocked off its pose
+at a random frame and the window shows it returning, so the model sees poses a little off the
+dance and how they come back (off by default: measured, it put off the bare model's fall by 2 s
+at most and cost FID_k; models/default.md, "Why the bare model falls").
+
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
 updates at any world size up to float rounding. Rank 0 alone writes files.
@@ -117,6 +122,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pose-noise-walk", type=float, default=0.0, metavar="S",
                         help="drift noise on input poses: an OU walk (1 s memory) whose per-frame step is S x each "
                              "coordinate's per-frame change; targets stay clean (default 0: off)")
+    parser.add_argument("--recovery", type=float, default=0.0, metavar="P",
+                        help="the fraction of training windows in which the body is knocked off its pose at a random "
+                             "frame and shown returning (export/recovery.py), so the model learns to come back "
+                             "(default 0: off)")
     parser.add_argument("--select", choices=("nll", "free-run"), default="nll",
                         help="which epoch becomes best.pt: the lowest validation NLL (default) or the best "
                              "free-run score of the closed-loop check")
@@ -146,6 +155,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--lr must be a positive number")
     if not (0 < args.lr_decay <= 1):
         raise UsageError("--lr-decay must be in (0, 1]")
+    if not 0 <= args.recovery <= 1:
+        raise UsageError("--recovery must be a fraction from 0 to 1")
     if args.velocity_dropout is not None and not 0 <= args.velocity_dropout < 1:
         raise UsageError("--velocity-dropout must be in [0, 1)")
     if args.pose_noise is not None and not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):

@@ -30,6 +30,7 @@ from export.checkpoint import load_init, load_resume, log_init_range, run_facts,
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
+from export.recovery import add_recovery, pose_span
 from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
 
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
@@ -98,6 +99,8 @@ class Recipe:
     feed: str  # what a GEN frame is fed: "mean" or "sample"
     gen_loss: str  # how GEN frames are scored: "nll", "mse" or "nll-held"
     velocity_dropout: float = 0.0  # velocity head: the fraction of windows not told the previous pose
+    recovery: float = 0.0  # the fraction of windows turned into recovery demonstrations (export/recovery.py)
+    span: torch.Tensor | None = None  # (66,) metres per normalised unit, for the recovery offsets
 
 
 def train(args, feature_names: list[str] | None) -> int:
@@ -292,8 +295,11 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
             + (f", ramped over {args.auto_condition_warmup:g} epochs" if warmup_steps > 0 else ""))
     pose_noise = default_pose_noise(cfg) if args.pose_noise is None else args.pose_noise
     log(f"pose noise {pose_noise:g}" + (" (this head's default)" if args.pose_noise is None else ""))
+    if args.recovery:
+        log(f"recovery demonstrations in {args.recovery:g} of the windows")
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
-                  args.auto_condition_loss, cfg.velocity_dropout)
+                  args.auto_condition_loss, cfg.velocity_dropout, args.recovery,
+                  pose_span(windows.norms.pose_min, windows.norms.pose_max, device))
 
 
 # --- the loop ------------------------------------------------------------------------------------
@@ -359,6 +365,7 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
     """The gradient of one batch, clipped (the caller steps the optimiser) -> (summed NLL, frames,
     1.0 if the gradient is not finite), summed over every rank so that all stop together.
     x (B, T, POSE_DIM + F) inputs, y (B, T, POSE_DIM) next poses, normalised."""
+    x, y = add_recovery(x, y, recipe.recovery, recipe.span)
     x, noise = add_pose_noise(x, recipe.pose_noise, recipe.walk_scale, run.device)
     gen_now = gen_frames_at(step, recipe.gen_max, recipe.warmup_steps)
     blind = torch.rand(x.shape[0], device=run.device) < recipe.velocity_dropout if recipe.velocity_dropout else None

@@ -169,6 +169,26 @@ def test_stability_tells_a_dancing_body_from_a_frozen_and_an_exploding_one():
     assert em.stability(nan, lo, hi, ref)["exploded"]
 
 
+def test_first_bad_frame_is_when_a_run_first_leaves_the_range_or_folds():
+    """first_bad_s: the run's length for a body that never leaves; else the time of the first frame
+    out of the coordinate range (with its margin) or breaking the body rule, even if it comes back."""
+    from engine.plausibility import fit_body_range, limits
+    from engine.skeleton import INDEX
+    lo, hi = np.full(66, -1.0), np.full(66, 1.0)
+    dance = sine_motion(seconds=30)
+    ref = em.mean_speeds(dance)["body"]
+    assert em.stability(dance, lo, hi, ref)["first_bad_s"] == pytest.approx(30.0)
+    out = dance.copy()
+    out[450:460, 3, 0] = 5.0  # 15 s in, one joint 5 m out for a third of a second, then back
+    assert em.stability(out, lo, hi, ref)["first_bad_s"] == pytest.approx(15.0)
+    bounds = limits(fit_body_range(dance))
+    folded = dance.copy()
+    folded[600:, INDEX["head"]] = folded[600:, INDEX["root"]]  # 20 s in, the head drops to the pelvis
+    run = em.stability(folded, lo, hi, ref, body_bounds=bounds)
+    assert run["first_bad_s"] == pytest.approx(20.0) and run["collapsed_fraction"] == pytest.approx(1 / 3)
+    assert em.stability(folded, lo, hi, ref)["first_bad_s"] == pytest.approx(30.0)  # without the body rule
+
+
 def test_spread_drops_undefined_values():
     s = em.spread([1.0, None, 3.0, float("nan")])
     assert s["n"] == 2 and s["mean"] == 2.0 and s["std"] == pytest.approx(np.sqrt(2))

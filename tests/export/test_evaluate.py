@@ -198,6 +198,8 @@ def test_headline_table_is_the_generate_rows_read_against_the_recordings(report_
         assert h["body_speed_ratio"] == pytest.approx(g["speed_body_mps"]["mean"] / ref["speed_body_mps"]["mean"])
         runs = report["stability"]["conditions"][c]["runs"]
         assert h["stable_runs"] == f"{sum(r['stable'] for r in runs)}/{len(runs)}"
+        assert h["first_bad_s"] == pytest.approx(float(np.median([r["first_bad_s"] for r in runs])))
+        assert all(0.0 <= r["first_bad_s"] <= report["stability"]["seconds"] for r in runs)
         for cp in report["couplings"]:
             key = f"r_{cp['measure']}~{cp['feature']}"
             r_gen = g[key]["mean"]
