@@ -163,18 +163,21 @@ def findings(report: dict) -> list[str]:
                      " (how often the model alone would drift out of it).")
     elif not report["settings"].get("steer", True):
         lines.append("Measured without the engine's body keeper (--no-steer): the model under the reset rule alone.")
-    st = report.get("stability")
-    if st:
-        bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
-        text = (f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): "
-                + ("every run stayed in range, neither froze nor exploded." if not bad else
-                   f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}"))
-        firsts = {c: [r.get("first_bad_s") for r in st["conditions"][c]["runs"]] for c in bad}
-        if bad and all(None not in v for v in firsts.values()):
-            text += "; median seconds to the first bad frame: " + ", ".join(
-                f"{c} {np.median(v):.1f}" for c, v in firsts.items())
-        lines.append(text + ("." if bad else ""))
+    if report.get("stability"):
+        lines.append(_stability_finding(report["stability"]))
     return lines
+
+
+def _stability_finding(st: dict) -> str:
+    """The findings' line on the bare model's long free run."""
+    bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
+    text = (f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): "
+            + ("every run stayed in range, neither froze nor exploded." if not bad else
+               f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}"))
+    firsts = {c: [r.get("first_bad_s") for r in st["conditions"][c]["runs"]] for c in bad}
+    if bad and all(None not in v for v in firsts.values()):
+        text += "; median seconds to the first bad frame: " + ", ".join(f"{c} {np.median(v):.1f}" for c, v in firsts.items())
+    return text + ("." if bad else "")
 
 
 def _fmt(entry, digits=2) -> str:

@@ -8,6 +8,7 @@ reproduce it. Everything comes from the checkpoint, the run folder and the expor
 from __future__ import annotations
 
 import csv
+import re
 import shlex
 from pathlib import Path
 
@@ -18,6 +19,18 @@ HEAD_WORDS = {"velocity": "mean relative to constant-velocity extrapolation (the
               "residual": "mean relative to the input pose", "absolute": "absolute mean"}
 # train.py arguments that are not worth repeating on the reproduce line
 _SKIP_ARGS = {"data", "out", "resume", "device", "threads"}
+
+
+def _synth_command(dataset_id: str) -> str:
+    """The `dancer synth-data` line that writes a dataset of this id (synth-v1-seed{S}-{D}x{N}x{T}-{L}s:
+    seed, dancers, stimuli, takes, seconds), its non-default options spelled out."""
+    m = re.fullmatch(r"synth-v\d+-seed(\d+)-(\d+)x\d+x(\d+)-([\d.]+)s", dataset_id)
+    if not m:
+        return "dancer synth-data --out data/synth"
+    seed, dancers, takes, seconds = int(m[1]), int(m[2]), int(m[3]), float(m[4])
+    extra = [f"--seed {seed}"] * (seed != 0) + [f"--dancers {dancers}"] * (dancers != 3) + \
+        [f"--takes {takes}"] * (takes != 3) + [f"--seconds {seconds:g}"] * (seconds != 60)
+    return " ".join(["dancer synth-data --out data/synth", *extra])
 
 
 def _train_command(args: dict, data: str, run_dir: str) -> str:
@@ -108,7 +121,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         "## Reproduce",
         "",
         "```",
-        f"dancer synth-data --out {data_dir}" if data_dir == "data/synth" else "# your dataset folder",
+        _synth_command(str(dataset.get("id", ""))) if data_dir == "data/synth" else "# your dataset folder",
         _train_command(args, data_dir, run_name),
         f"dancer export {run_name}/best.pt --out {out.as_posix()}" + (" --int8" if "int8" in parity else ""),
         "```",

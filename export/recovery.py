@@ -24,11 +24,13 @@ points where bodies move (a knee bend, a lean, an arm out), and with beta < 0 it
 either did, which is where a free run drifts. The bones' lengths can change; the engine's bone lock
 puts a drawn pose back on the skeleton.
 
-Measured (models/default.md, "Why the bare model falls"): fine-tuning the shipped model with
-`--recovery 0.5` moved its bare free runs' median time to the first collapsed frame from 8.9 s to
-11.1 s, and `--recovery 1` with beta up to 2 not at all; neither stays up for a minute, so it is off
-by default. The fall it was meant to stop is not a slow drift of the shape but the motion's energy
-growing in a calm passage until a lean runs away.
+Measured (models/default.md, "Why the bare model falls"): trained from random weights with the
+rest of the defaults for the same 40 minutes, `--recovery 0.5` reproduces every documented music
+coupling at 0.69-0.85x the dataset's r where the same recipe without it gave 0.27-0.88x (hand
+0.54-0.61x, head 0.27-0.39x), at the dancers' speed (hand 0.87-0.95x) and FID_k 1.8-3.0x the
+recordings' (without: 1.5-1.9x): the shipped default. Its bare model still falls, a median 10.5 s
+into a free run against 8.9 s (fine-tuning with it: 11.1 s; `--recovery 1` with beta up to 2:
+9.2 s); the fall is less a drift of the shape than the motion's energy growing in a calm passage.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from engine.contract import FPS, POSE_DIM
 from engine.normalise import MIN_SPAN_M
 from engine.skeleton import INDEX
 
+RECOVERY_FRACTION = 0.5  # --recovery's default: half the windows
 RECOVERY_TAU_FRAMES = 0.5 * FPS  # frames: the return's time constant (back to 5 % in 1.5 s)
 RECOVERY_BETA_MAX = 1.0  # the knock's beta ~ U(-max, max); 2 measured no better (models/default.md)
 RECOVERY_START_FRACTION = (0.1, 0.8)  # t0 is drawn in this part of the window: a warm state, room to return

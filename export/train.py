@@ -28,10 +28,11 @@ previous frame, so the model learns to recover from its own errors and must use 
 where the dance goes (export/autocondition.py). --auto-condition-warmup E ramps GEN from 0 to its
 value linearly over the first E epochs' worth of updates.
 
---recovery P (export/recovery.py): in that fraction of the windows the body is knocked off its pose
-at a random frame and the window shows it returning, so the model sees poses a little off the
-dance and how they come back (off by default: measured, it put off the bare model's fall by 2 s
-at most and cost FID_k; models/default.md, "Why the bare model falls").
+--recovery P (export/recovery.py, default 0.5 with the residual head, 0 with the velocity head): in that fraction of the windows the body is knocked
+off its pose at a random frame and the window shows it returning, so the model sees poses a little
+off the dance and how they come back. Measured against the same recipe without it (40 minutes on
+the six-dancer set): every music coupling at 0.69-0.85x the dataset's r instead of 0.27-0.88x, at
+the same speeds, FID_k 1.8-3.0x instead of 1.5-1.9x (models/default.md, "Why the bare model falls").
 
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
@@ -39,7 +40,8 @@ updates at any world size up to float rounding. Rank 0 alone writes files.
 
 The defaults are the recipe chosen by measuring free-running generation (models/default.md has the
 table of every experiment): batch 8 sequences of 300 frames (10 s) every 20 frames, Adam at 1e-3
-decayed by 0.9 per epoch, pose noise 0.003, the small preset's residual standardised head. On the
+decayed by 0.9 per epoch, pose noise 0.003, recovery demonstrations in half the windows, the small
+preset's residual standardised head. On the
 synthetic dataset (47 training recordings of 1800 frames) an epoch is 3525 windows, 1.06 M frames,
 ~70 s at one thread on a 2-core Xeon (AVX-512, AMX), so 30 epochs are ~35 minutes. Measured against
 it, at the same 14-minute budget: 100-frame sequences gave 4x the FID_k of the free runs (x120 vs
@@ -64,6 +66,7 @@ import torch
 from engine.errors import UsageError
 from export.autocondition import parse_auto_condition
 from export.model import PRESETS
+from export.recovery import RECOVERY_FRACTION
 from export.train_loop import train
 
 
@@ -122,10 +125,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pose-noise-walk", type=float, default=0.0, metavar="S",
                         help="drift noise on input poses: an OU walk (1 s memory) whose per-frame step is S x each "
                              "coordinate's per-frame change; targets stay clean (default 0: off)")
-    parser.add_argument("--recovery", type=float, default=0.0, metavar="P",
+    parser.add_argument("--recovery", type=float, default=None, metavar="P",
                         help="the fraction of training windows in which the body is knocked off its pose at a random "
-                             "frame and shown returning (export/recovery.py), so the model learns to come back "
-                             "(default 0: off)")
+                             f"frame and shown returning (export/recovery.py), so the model learns to come back "
+                             f"(default {RECOVERY_FRACTION:g}; 0 with the velocity head, where it is unmeasured)")
     parser.add_argument("--select", choices=("nll", "free-run"), default="nll",
                         help="which epoch becomes best.pt: the lowest validation NLL (default) or the best "
                              "free-run score of the closed-loop check")
@@ -155,7 +158,7 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--lr must be a positive number")
     if not (0 < args.lr_decay <= 1):
         raise UsageError("--lr-decay must be in (0, 1]")
-    if not 0 <= args.recovery <= 1:
+    if args.recovery is not None and not 0 <= args.recovery <= 1:
         raise UsageError("--recovery must be a fraction from 0 to 1")
     if args.velocity_dropout is not None and not 0 <= args.velocity_dropout < 1:
         raise UsageError("--velocity-dropout must be in [0, 1)")

@@ -30,7 +30,7 @@ from export.checkpoint import load_init, load_resume, log_init_range, run_facts,
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
-from export.recovery import add_recovery, pose_span
+from export.recovery import RECOVERY_FRACTION, add_recovery, pose_span
 from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
 
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
@@ -284,6 +284,13 @@ def default_pose_noise(cfg: MDRNNConfig) -> float:
     return 0.0 if cfg.velocity else POSE_NOISE
 
 
+def default_recovery(cfg: MDRNNConfig) -> float:
+    """--recovery when it is not given: RECOVERY_FRACTION for the residual head (measured: every
+    coupling at 0.69-0.85x the dataset's r instead of 0.27-0.88x, models/default.md), none for the
+    velocity head (its real-dance recipe was measured without it)."""
+    return 0.0 if cfg.velocity else RECOVERY_FRACTION
+
+
 def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.device, log,
                 cfg: MDRNNConfig) -> Recipe:
     """The per-update settings from the options (and the training data, for the drift noise's step)."""
@@ -295,10 +302,10 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
             + (f", ramped over {args.auto_condition_warmup:g} epochs" if warmup_steps > 0 else ""))
     pose_noise = default_pose_noise(cfg) if args.pose_noise is None else args.pose_noise
     log(f"pose noise {pose_noise:g}" + (" (this head's default)" if args.pose_noise is None else ""))
-    if args.recovery:
-        log(f"recovery demonstrations in {args.recovery:g} of the windows")
+    recovery = default_recovery(cfg) if args.recovery is None else args.recovery
+    log(f"recovery demonstrations in {recovery:g} of the windows" + (" (this head's default)" if args.recovery is None else ""))
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
-                  args.auto_condition_loss, cfg.velocity_dropout, args.recovery,
+                  args.auto_condition_loss, cfg.velocity_dropout, recovery,
                   pose_span(windows.norms.pose_min, windows.norms.pose_max, device))
 
 

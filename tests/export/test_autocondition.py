@@ -141,7 +141,8 @@ def test_gen_zero_trains_exactly_like_plain_training(tiny, tmp_path):
 
 
 def test_auto_conditioned_training_learns_is_deterministic_and_resumes(tiny, tmp_path):
-    ac = ["--auto-condition", "3,3", "--auto-condition-warmup", "1"]
+    # recovery windows off: on the tiny set they slow the learning this checks (resume with them: test_train)
+    ac = ["--auto-condition", "3,3", "--auto-condition-warmup", "1", "--recovery", "0"]
     straight, split, plain = tmp_path / "straight", tmp_path / "split", tmp_path / "plain"
     assert _train(tiny, straight, "--epochs", "3", *ac) == 0
     assert _train(tiny, split, "--epochs", "1", *ac) == 0

@@ -203,3 +203,14 @@ def test_velocity_head_exports_with_parity_and_extrapolates_through_the_state(tm
     moved[0, :66] += 0.05  # 0.05 a frame since the previous one: the mean moves by about 0.1
     ahead = sess.run(["mu"], {"frame": moved, **state})[0]
     assert 0.08 < float((ahead - still).mean()) < 0.12
+
+
+def test_the_cards_reproduce_line_writes_the_same_synthetic_dataset():
+    """A card's `dancer synth-data` line spells out the options the dataset id records (a six-dancer
+    set is not the default three), and the id synth-data writes parses back to them."""
+    from export.model_card import _synth_command
+    from export.synth import DATASET_VERSION
+    assert _synth_command(f"{DATASET_VERSION}-seed0-3x6x3-60s") == "dancer synth-data --out data/synth"
+    assert _synth_command(f"{DATASET_VERSION}-seed0-6x6x3-60s") == "dancer synth-data --out data/synth --dancers 6"
+    assert _synth_command(f"{DATASET_VERSION}-seed2-3x6x1-20s") == \
+        "dancer synth-data --out data/synth --seed 2 --takes 1 --seconds 20"

@@ -99,3 +99,12 @@ def test_recovery_option_trains_and_rejects_bad_fractions(tmp_path, capsys):
     for bad in ("1.5", "-0.1", "nan"):
         assert train_run(data, tmp_path / "bad", "--epochs", "1", "--recovery", bad) == 2
         assert "--recovery must be a fraction from 0 to 1" in capsys.readouterr().err
+
+
+def test_the_default_is_half_the_windows_for_the_residual_head_and_none_for_the_velocity_head(tmp_path, capsys):
+    """The residual head's recipe was measured with it; the velocity head's real-dance recipe without."""
+    data = write_tiny_dataset(tmp_path / "d", frames=120)
+    assert train_run(data, tmp_path / "res", "--epochs", "1") == 0
+    assert "recovery demonstrations in 0.5 of the windows (this head's default)" in capsys.readouterr().out
+    assert train_run(data, tmp_path / "vel", "--epochs", "1", "--head", "velocity") == 0
+    assert "recovery demonstrations in 0 of the windows (this head's default)" in capsys.readouterr().out

@@ -119,11 +119,11 @@ def test_torchrun_two_processes_match_one(tiny, tmp_path):
     window), and DDP averages the two half-batch gradients, which equals the full batch's gradient
     except for float32 summation order (~1e-7 relative; measured 5e-8 in the NLL after 8 Adam
     steps). 1e-5 relative leaves two orders of margin, while one different batch or a missing
-    gradient average moves the NLL by whole nats (1e-2 relative or more). Pose noise is off: each
-    process draws its own.
+    gradient average moves the NLL by whole nats (1e-2 relative or more). Pose noise and recovery
+    windows are off: each process draws its own.
     """
     single, ddp = tmp_path / "single", tmp_path / "ddp"
-    common = ["--data", str(tiny), *FAST_TRAIN_ARGS, "--epochs", "2", "--pose-noise", "0"]
+    common = ["--data", str(tiny), *FAST_TRAIN_ARGS, "--epochs", "2", "--pose-noise", "0", "--recovery", "0"]
     assert cli.main(["train", "--out", str(single), *common]) == 0
     proc = _run_cli(sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
                     "-m", "engine.cli", "train", "--out", str(ddp), *common)
