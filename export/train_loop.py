@@ -137,7 +137,8 @@ def train(args, feature_names: list[str] | None) -> int:
     facts = run_facts(args, dataset, windows.norms, feature_names)
     recipe = make_recipe(args, windows, len(run.loader), device, log, cfg)
     status = epoch_loop(run, recipe, progress, rows, facts, t_start)
-    if world > 1:
+    if world > 1:  # together: a rank that tore its group down while rank 0 still wrote files aborted
+        torch.distributed.barrier()  # ("terminate called without an active exception", 1 run in 8)
         torch.distributed.destroy_process_group()
     return status
 

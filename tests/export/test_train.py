@@ -127,7 +127,8 @@ def test_torchrun_two_processes_match_one(tiny, tmp_path):
     assert cli.main(["train", "--out", str(single), *common]) == 0
     proc = _run_cli(sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
                     "-m", "engine.cli", "train", "--out", str(ddp), *common)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.returncode == 0, "\n".join(line for line in proc.stderr.splitlines()  # the ranks' own errors come first
+                                          if "batch/s" not in line and "rec/s" not in line)[:6000]
     assert "2 process(es)" in proc.stdout
     a, b = _metrics(single), _metrics(ddp)
     assert len(a) == len(b) == 2
