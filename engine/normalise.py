@@ -31,7 +31,8 @@ def fit_pose_norm(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flat.min(axis=0), flat.max(axis=0)
 
 
-def _span(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
+def pose_span(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
+    """(66,) float64 metres per normalised unit: the min-max span, at least MIN_SPAN_M."""
     return np.maximum(np.asarray(pose_max, np.float64) - np.asarray(pose_min, np.float64), MIN_SPAN_M)
 
 
@@ -40,12 +41,12 @@ def pose_to_unit(poses: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray) 
     flat = np.asarray(poses, dtype=np.float64)
     if flat.shape[-2:] == JOINT_SHAPE:
         flat = flat.reshape(*flat.shape[:-2], POSE_DIM)
-    return ((flat - pose_min) / _span(pose_min, pose_max)).astype(np.float32)
+    return ((flat - pose_min) / pose_span(pose_min, pose_max)).astype(np.float32)
 
 
 def unit_to_pose(units: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:
     """(..., 66) normalised -> (..., 66) float64 metres."""
-    return np.asarray(units, dtype=np.float64) * _span(pose_min, pose_max) + np.asarray(pose_min, np.float64)
+    return np.asarray(units, dtype=np.float64) * pose_span(pose_min, pose_max) + np.asarray(pose_min, np.float64)
 
 
 def range_margin_m(pose_min: np.ndarray, pose_max: np.ndarray) -> np.ndarray:

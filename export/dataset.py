@@ -247,8 +247,7 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
         if yaw_augment:
             self.metres = [torch.from_numpy(r.motion.reshape(-1, POSE_DIM).astype(np.float32)) for r in recordings]
             self.pose_lo = torch.as_tensor(norms.pose_min, dtype=torch.float32)
-            self.pose_span = torch.as_tensor(np.maximum(norms.pose_max - norms.pose_min, normalise.MIN_SPAN_M),
-                                             dtype=torch.float32)
+            self.pose_span = torch.as_tensor(normalise.pose_span(norms.pose_min, norms.pose_max), dtype=torch.float32)
         self.ids = [r.id for r in recordings]
         self.index: list[tuple[int, int]] = []
         for i, frames in enumerate(self.frames):

@@ -29,7 +29,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import argrelextrema
 
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
-from engine.normalise import range_margin_m
+from engine.normalise import pose_span, range_margin_m
 
 HEAD = (0,)  # joint indices, contract order
 HANDS = (5, 9)
@@ -242,10 +242,9 @@ def mixture_mean(pi_logits: np.ndarray, mu: np.ndarray) -> np.ndarray:
     return np.einsum("bk,bkd->bd", p, np.asarray(mu, np.float64))
 
 
-def log_jacobian_m(pose_min: np.ndarray, pose_max: np.ndarray, min_span_m: float = 1e-3) -> float:
+def log_jacobian_m(pose_min: np.ndarray, pose_max: np.ndarray) -> float:
     """sum(log span) over the 66 coordinates: add to a normalised-space NLL to get it in metres."""
-    span = np.maximum(np.asarray(pose_max, np.float64) - np.asarray(pose_min, np.float64), min_span_m)
-    return float(np.log(span).sum())
+    return float(np.log(pose_span(pose_min, pose_max)).sum())
 
 
 def baseline_errors(units: np.ndarray, kind: str) -> np.ndarray:
@@ -311,7 +310,7 @@ def stability(motion: np.ndarray, pose_min: np.ndarray, pose_max: np.ndarray, re
     max_abs = float(np.abs(safe).max())
     exploded = (not finite) or max_abs > EXPLODE_M or bool(fast.any())
     collapsed = 0.0
-    good = in_range & np.isfinite(flat).all(axis=1)
+    good = in_range.copy()  # a non-finite frame is out of range too (NaN compares False)
     if body_bounds is not None:
         from engine.plausibility import plausible
         body_ok = plausible(flat, body_bounds)

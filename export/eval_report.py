@@ -66,8 +66,7 @@ def headline(report: dict) -> dict:
             row["coupling_ratio"][key] = _ratio(spread_mean(g.get(key)), true_r(cp))
         runs = (st["conditions"].get(c) or {}).get("runs")
         row["stable_runs"] = f"{sum(r['stable'] for r in runs)}/{len(runs)}" if runs else None
-        row["first_bad_s"] = (float(np.median([r["first_bad_s"] for r in runs]))
-                              if runs and all("first_bad_s" in r for r in runs) else None)
+        row["first_bad_s"] = float(np.median([r["first_bad_s"] for r in runs])) if runs else None
         long_run = (st["conditions"].get(c) or {}).get("engine") or {}
         row["long_resets_per_min"] = spread_mean(long_run.get("resets_per_min"))
         out[c] = row
@@ -164,19 +163,18 @@ def findings(report: dict) -> list[str]:
     elif not report["settings"].get("steer", True):
         lines.append("Measured without the engine's body keeper (--no-steer): the model under the reset rule alone.")
     if report.get("stability"):
-        lines.append(_stability_finding(report["stability"]))
+        lines.append(_stability_finding(report["stability"], report["headline"]))
     return lines
 
 
-def _stability_finding(st: dict) -> str:
-    """The findings' line on the bare model's long free run."""
+def _stability_finding(st: dict, head: dict) -> str:
+    """The findings' line on the bare model's long free run (head: `headline`'s rows)."""
     bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
     text = (f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): "
             + ("every run stayed in range, neither froze nor exploded." if not bad else
                f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}"))
-    firsts = {c: [r.get("first_bad_s") for r in st["conditions"][c]["runs"]] for c in bad}
-    if bad and all(None not in v for v in firsts.values()):
-        text += "; median seconds to the first bad frame: " + ", ".join(f"{c} {np.median(v):.1f}" for c, v in firsts.items())
+    if bad:
+        text += "; median seconds to the first bad frame: " + ", ".join(f"{c} {head[c]['first_bad_s']:.1f}" for c in bad)
     return text + ("." if bad else "")
 
 
@@ -247,8 +245,8 @@ def report_markdown(report: dict) -> str:
 
 
 def _first_bad(runs: list[dict]) -> str:
-    """Each run's seconds to its first bad frame, "–" for reports written before the measure."""
-    return ", ".join(f"{r['first_bad_s']:.1f}" for r in runs) if all("first_bad_s" in r for r in runs) else "–"
+    """Each run's seconds to its first bad frame."""
+    return ", ".join(f"{r['first_bad_s']:.1f}" for r in runs)
 
 
 def headline_markdown(report: dict) -> list[str]:

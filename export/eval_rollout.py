@@ -182,7 +182,6 @@ def stability_run(model, recording, feats: dict, prime_units: np.ndarray, second
         out["conditions"][c] = {"runs": runs, "stable_fraction": float(np.mean([r["stable"] for r in runs])),
                                 "in_range_fraction": em.spread([r["in_range_fraction"] for r in runs]),
                                 "collapsed_fraction": em.spread([r["collapsed_fraction"] for r in runs]),
-                                "first_bad_s": em.spread([r["first_bad_s"] for r in runs]),
                                 "engine": {"resets_per_min": em.spread(ruled["resets"][ci * seeds:(ci + 1) * seeds] / minutes),
                                            "steered_fraction": em.spread(ruled["steered"][ci * seeds:(ci + 1) * seeds] / (T - P))}}
     return out

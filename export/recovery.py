@@ -3,8 +3,8 @@ dancer is knocked off its pose at a random frame and shown coming back.
 
 Why: a next-pose model trained on true histories never sees a pose a little off what the dancers
 did, so nothing teaches it to come back from one. Free-running, its small errors carry it into such
-poses and its prediction from there continues the departure (measured on the shipped model, with
-no rule: within 8-20 s the torso tips past anything in the training set, head and feet fold in
+poses and its prediction from there continues the departure (measured on the previous default,
+with no rule: within 8-20 s the torso tips past anything in the training set, head and feet fold in
 towards the pelvis, and it stays folded for the rest of a 10-minute run). The engine's body keeper
 (engine.steer) answers that at run time; these windows teach the model itself, in the spirit of
 DART (Laskey et al. 2017: perturb the demonstrator so the learner sees recoveries).
@@ -37,11 +37,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from engine.contract import FPS, POSE_DIM
-from engine.normalise import MIN_SPAN_M
 from engine.skeleton import INDEX
 
 RECOVERY_FRACTION = 0.5  # --recovery's default: half the windows
@@ -49,12 +47,6 @@ RECOVERY_TAU_FRAMES = 0.5 * FPS  # frames: the return's time constant (back to 5
 RECOVERY_BETA_MAX = 1.0  # the knock's beta ~ U(-max, max); 2 measured no better (models/default.md)
 RECOVERY_START_FRACTION = (0.1, 0.8)  # t0 is drawn in this part of the window: a warm state, room to return
 _ROOT = INDEX["root"]
-
-
-def pose_span(pose_min: np.ndarray, pose_max: np.ndarray, device=None) -> torch.Tensor:
-    """(66,) metres per normalised unit, as engine.normalise uses it."""
-    span = np.maximum(np.asarray(pose_max, np.float64) - np.asarray(pose_min, np.float64), MIN_SPAN_M)
-    return torch.as_tensor(span, dtype=torch.float32, device=device)
 
 
 def add_recovery(x: torch.Tensor, y: torch.Tensor, fraction: float, span: torch.Tensor,

@@ -28,11 +28,12 @@ previous frame, so the model learns to recover from its own errors and must use 
 where the dance goes (export/autocondition.py). --auto-condition-warmup E ramps GEN from 0 to its
 value linearly over the first E epochs' worth of updates.
 
---recovery P (export/recovery.py, default 0.5 with the residual head, 0 with the velocity head): in that fraction of the windows the body is knocked
-off its pose at a random frame and the window shows it returning, so the model sees poses a little
-off the dance and how they come back. Measured against the same recipe without it (40 minutes on
-the six-dancer set): every music coupling at 0.69-0.85x the dataset's r instead of 0.27-0.88x, at
-the same speeds, FID_k 1.8-3.0x instead of 1.5-1.9x (models/default.md, "Why the bare model falls").
+--recovery P (export/recovery.py; default 0.5 with the residual head, 0 with the velocity head): in
+that fraction of the windows the body is knocked off its pose at a random frame and the window
+shows it returning, so the model sees poses a little off the dance and how they come back.
+Measured against the same recipe without it (40 minutes on the six-dancer set): every music
+coupling at 0.69-0.85x the dataset's r instead of 0.27-0.88x, at the same speeds, FID_k 1.8-3.0x
+instead of 1.5-1.9x (models/default.md, "Why the bare model falls").
 
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
@@ -41,10 +42,10 @@ updates at any world size up to float rounding. Rank 0 alone writes files.
 The defaults are the recipe chosen by measuring free-running generation (models/default.md has the
 table of every experiment): batch 8 sequences of 300 frames (10 s) every 20 frames, Adam at 1e-3
 decayed by 0.9 per epoch, pose noise 0.003, recovery demonstrations in half the windows, the small
-preset's residual standardised head. On the
-synthetic dataset (47 training recordings of 1800 frames) an epoch is 3525 windows, 1.06 M frames,
-~70 s at one thread on a 2-core Xeon (AVX-512, AMX), so 30 epochs are ~35 minutes. Measured against
-it, at the same 14-minute budget: 100-frame sequences gave 4x the FID_k of the free runs (x120 vs
+preset's residual standardised head. On the synthetic dataset (47 training recordings of 1800
+frames) an epoch is 3525 windows, 1.06 M frames, ~70 s at one thread on a 2-core Xeon (AVX-512,
+AMX), so 30 epochs are ~35 minutes. Measured against it, at the same 14-minute budget: 100-frame
+sequences gave 4x the FID_k of the free runs (x120 vs
 x31 the recordings') and weaker couplings; pose noise 0.01 (i.i.d.) 4x the resets per minute; drift
 noise (--pose-noise-walk 0.3) 3x; heading augmentation (--yaw-augment) 2x; auto-conditioning fed
 samples and scored by the NLL widened every sigma (free runs in range 0.64 -> 0.01 after an epoch);

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from engine import normalise
 from engine.contract import FEATURE_NAMES, MANIFEST_NAME, POSE_DIM
 from engine.errors import UsageError
 from export import closed_loop, distributed
@@ -30,7 +31,7 @@ from export.checkpoint import load_init, load_resume, log_init_range, run_facts,
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
-from export.recovery import RECOVERY_FRACTION, add_recovery, pose_span
+from export.recovery import RECOVERY_FRACTION, add_recovery
 from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
 
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
@@ -307,7 +308,8 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     log(f"recovery demonstrations in {recovery:g} of the windows" + (" (this head's default)" if args.recovery is None else ""))
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
                   args.auto_condition_loss, cfg.velocity_dropout, recovery,
-                  pose_span(windows.norms.pose_min, windows.norms.pose_max, device))
+                  torch.as_tensor(normalise.pose_span(windows.norms.pose_min, windows.norms.pose_max),
+                                  dtype=torch.float32, device=device))
 
 
 # --- the loop ------------------------------------------------------------------------------------

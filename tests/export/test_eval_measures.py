@@ -181,6 +181,8 @@ def test_first_bad_frame_is_when_a_run_first_leaves_the_range_or_folds():
     out = dance.copy()
     out[450:460, 3, 0] = 5.0  # 15 s in, one joint 5 m out for a third of a second, then back
     assert em.stability(out, lo, hi, ref)["first_bad_s"] == pytest.approx(15.0)
+    out[300, 5, 2] = np.nan  # 10 s in, a non-finite frame
+    assert em.stability(out, lo, hi, ref)["first_bad_s"] == pytest.approx(10.0)
     bounds = limits(fit_body_range(dance))
     folded = dance.copy()
     folded[600:, INDEX["head"]] = folded[600:, INDEX["root"]]  # 20 s in, the head drops to the pelvis
