@@ -123,6 +123,8 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         "```",
         _synth_command(str(dataset.get("id", ""))) if data_dir == "data/synth" else "# your dataset folder",
         _train_command(args, data_dir, run_name),
+        # a resumed run's checkpoint holds the last invocation's options, which the first one shared
+        *([_train_command(args, data_dir, run_name) + " --resume"] if args.get("resume") else []),
         f"dancer export {run_name}/best.pt --out {out.as_posix()}" + (" --int8" if "int8" in parity else ""),
         "```",
         "",

@@ -214,3 +214,18 @@ def test_the_cards_reproduce_line_writes_the_same_synthetic_dataset():
     assert _synth_command(f"{DATASET_VERSION}-seed0-6x6x3-60s") == "dancer synth-data --out data/synth --dancers 6"
     assert _synth_command(f"{DATASET_VERSION}-seed2-3x6x1-20s") == \
         "dancer synth-data --out data/synth --seed 2 --takes 1 --seconds 20"
+
+
+def test_a_resumed_runs_card_reproduces_both_invocations(tmp_path, random_checkpoint_dict):
+    """A checkpoint written by `dancer train --resume` holds the last invocation's options; its card
+    gives the first run and then the same with --resume, a fresh run's card one train line."""
+    from export.model_card import model_card
+    from export.onnx import export_checkpoint
+    args = {"preset": "small", "max_minutes": 40.0, "resume": False, "seed": 0}
+    fresh = dict(random_checkpoint_dict, args=args)
+    report = export_checkpoint(fresh, tmp_path / "m.onnx", parity_steps=10)
+    lines = [ln for ln in model_card(fresh, None, report, 1).splitlines() if ln.startswith("dancer train")]
+    assert len(lines) == 1 and "--resume" not in lines[0] and "--max-minutes 40.0" in lines[0]
+    resumed = dict(random_checkpoint_dict, args=dict(args, resume=True))
+    lines = [ln for ln in model_card(resumed, None, report, 1).splitlines() if ln.startswith("dancer train")]
+    assert len(lines) == 2 and lines[1] == lines[0] + " --resume" and "--resume" not in lines[0]
