@@ -170,12 +170,11 @@ def findings(report: dict) -> list[str]:
 def _stability_finding(st: dict, head: dict) -> str:
     """The findings' line on the bare model's long free run (head: `headline`'s rows)."""
     bad = [c for c, v in st["conditions"].items() if v["stable_fraction"] < 1.0]
-    text = (f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): "
-            + ("every run stayed in range, neither froze nor exploded." if not bad else
-               f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}"))
-    if bad:
-        text += "; median seconds to the first bad frame: " + ", ".join(f"{c} {head[c]['first_bad_s']:.1f}" for c in bad)
-    return text + ("." if bad else "")
+    text = f"Free running for {st['seconds'] / 60:.1f} min, the bare model (no reset rule): "
+    if not bad:
+        return text + "every run stayed in range, neither froze nor exploded."
+    return (text + f"runs failed (froze, exploded or left the range) under: {', '.join(bad)}; median seconds to "
+            "the first bad frame: " + ", ".join(f"{c} {head[c]['first_bad_s']:.1f}" for c in bad) + ".")
 
 
 def _fmt(entry, digits=2) -> str:

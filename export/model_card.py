@@ -116,15 +116,16 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
                       "(export/closed_loop.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
                       "the fraction of frames within the engine's divergence margin and its speed over the "
                       "recording's."]
+    train_line = _train_command(args, data_dir, run_name)
     lines += [
         "",
         "## Reproduce",
         "",
         "```",
         _synth_command(str(dataset.get("id", ""))) if data_dir == "data/synth" else "# your dataset folder",
-        _train_command(args, data_dir, run_name),
+        train_line,
         # a resumed run's checkpoint holds the last invocation's options, which the first one shared
-        *([_train_command(args, data_dir, run_name) + " --resume"] if args.get("resume") else []),
+        *([train_line + " --resume"] if args.get("resume") else []),
         f"dancer export {run_name}/best.pt --out {out.as_posix()}" + (" --int8" if "int8" in parity else ""),
         "```",
         "",
