@@ -123,6 +123,9 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         "",
         "```",
         _synth_command(str(dataset.get("id", ""))) if data_dir == "data/synth" else "# your dataset folder",
+        # a fine-tune: its starting point is another run's, which this checkpoint does not describe
+        *([f"# fine-tuned from {args['init']}: train that first (the notes below give the whole chain)"]
+          if args.get("init") else []),
         train_line,
         # a resumed run's checkpoint holds the last invocation's options, which the first one shared
         *([train_line + " --resume"] if args.get("resume") else []),

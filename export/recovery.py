@@ -28,8 +28,8 @@ Measured (models/default.md, "Why the bare model falls"): trained from random we
 rest of the defaults for the same 40 minutes, `--recovery 0.5` reproduces every documented music
 coupling at 0.69-0.85x the dataset's r where the same recipe without it gave 0.27-0.88x (hand
 0.54-0.61x, head 0.27-0.39x), at the dancers' speed (hand 0.87-0.95x) and FID_k 1.8-3.0x the
-recordings' (without: 1.5-1.9x); trained on for 40 minutes more, it is the shipped default (every
-coupling 0.78-0.95x, FID_k 1.1-1.8x). Its bare model still falls, a median 8.5 s into a free run
+recordings' (without: 1.5-1.9x); trained on for 40 minutes more, it was the default before the
+free-run fine-tune (e27: every coupling 0.78-0.95x, FID_k 1.1-1.8x). Its bare model still fell, a median 8.5 s into a free run
 against 7.8 s without the windows (96 runs each; fine-tuning with them: 10.5 s; `--recovery 1` with
 beta up to 2 no better); the fall is less a drift of the shape than the motion's energy growing in
 a calm passage.

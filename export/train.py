@@ -35,6 +35,17 @@ Measured against the same recipe without it (40 minutes on the six-dancer set): 
 coupling at 0.69-0.85x the dataset's r instead of 0.27-0.88x, at the same speeds, FID_k 1.8-3.0x
 instead of 1.5-1.9x (models/default.md, "Why the bare model falls").
 
+--free-run W (export/free_run_loss.py; default 0, off): each update the model also dances alone,
+fed its own draws put back on the skeleton as the engine's bone lock does, for --free-run-lead
+frames unscored and then --free-run-frames scored: per second and body part its speed against the
+dancer's over the same music, and how far its body measures and coordinates leave the training
+ranges. The gradient runs back through the drawn poses (the reparameterised mixture draw) and the
+recurrent state. With --free-run-minutes M (default 10) the free runs carry on across updates, each
+of a batch's worth of dancers through a training recording, for up to M minutes of its own dancing;
+with 0 each starts from a true moment of its window. Only in one process (not under torchrun).
+Fine-tuning the previous default with it made the shipped model's bare 10-minute runs stable
+(models/default.md, "A bare model that keeps dancing").
+
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
 updates at any world size up to float rounding. Rank 0 alone writes files.
@@ -67,6 +78,7 @@ import torch
 from engine.errors import UsageError
 from export.autocondition import parse_auto_condition
 from export.model import PRESETS
+from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, WARMUP_FRAMES
 from export.recovery import RECOVERY_FRACTION
 from export.train_loop import train
 
@@ -130,6 +142,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the fraction of training windows in which the body is knocked off its pose at a random "
                              f"frame and shown returning (export/recovery.py), so the model learns to come back "
                              f"(default {RECOVERY_FRACTION:g}; 0 with the velocity head, where it is unmeasured)")
+    _add_free_run_arguments(parser)
     parser.add_argument("--select", choices=("nll", "free-run"), default="nll",
                         help="which epoch becomes best.pt: the lowest validation NLL (default) or the best "
                              "free-run score of the closed-loop check")
@@ -147,6 +160,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ramp GEN linearly from 0 to its value over this many epochs of updates (default 0)")
 
 
+def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The free-run loss's options (export/free_run_loss.py)."""
+    parser.add_argument("--free-run", type=float, default=0.0, metavar="W",
+                        help="weight of the free-run loss: each update the model also dances alone, fed its own "
+                             "draws on the skeleton, scored on its per-second part speeds against the dancer's and "
+                             "its body shape and place against the training ranges (export/free_run_loss.py; "
+                             "default 0: off; the shipped model's fine-tune: 100)")
+    parser.add_argument("--free-run-body", type=float, default=BODY_WEIGHT, metavar="B",
+                        help="the free-run loss's body and range term per metre of excess, against its speed term "
+                             f"(default {BODY_WEIGHT:g})")
+    parser.add_argument("--free-run-frames", type=int, default=150, metavar="N",
+                        help="scored length of that free run in frames (default 150, 5 s)")
+    parser.add_argument("--free-run-lead", type=int, default=60, metavar="N",
+                        help="frames the free run dances unscored first, so the scored part starts from its own "
+                             "drifted state (default 60, 2 s)")
+    parser.add_argument("--free-run-minutes", type=float, default=10.0, metavar="M",
+                        help="the free runs carry on across updates, each dancer through its training recording "
+                             "(looped) for up to M minutes of its own dancing before it restarts at a true moment "
+                             "(default 10; 0: each update starts from a true moment of its window)")
+
+
 def _check_args(args: argparse.Namespace) -> None:
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
@@ -161,6 +195,17 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--lr-decay must be in (0, 1]")
     if args.recovery is not None and not 0 <= args.recovery <= 1:
         raise UsageError("--recovery must be a fraction from 0 to 1")
+    if not (args.free_run >= 0 and math.isfinite(args.free_run)):
+        raise UsageError("--free-run must be a non-negative weight")
+    if not (args.free_run_body >= 0 and math.isfinite(args.free_run_body)):
+        raise UsageError("--free-run-body must be a non-negative weight")
+    if not (args.free_run_minutes >= 0 and math.isfinite(args.free_run_minutes)):
+        raise UsageError("--free-run-minutes must be a non-negative number")
+    longest = math.inf if args.free_run_minutes > 0 else args.seq_len - WARMUP_FRAMES - 1 - args.free_run_lead
+    if args.free_run and not (args.free_run_lead >= 0 and BLOCK_FRAMES <= args.free_run_frames <= longest):
+        raise UsageError(f"--free-run-frames must be at least {BLOCK_FRAMES}" if longest == math.inf else
+                         f"--free-run-frames must be {BLOCK_FRAMES} to {longest} (--seq-len minus --free-run-lead minus "
+                         f"{WARMUP_FRAMES + 1} true warm-up frames)")
     if args.velocity_dropout is not None and not 0 <= args.velocity_dropout < 1:
         raise UsageError("--velocity-dropout must be in [0, 1)")
     if args.pose_noise is not None and not (args.pose_noise >= 0 and math.isfinite(args.pose_noise)):

@@ -4,8 +4,9 @@ the metrics. The command's options and what they mean: export/train.py.
 
 Determinism: same seed, same thread count, same device -> the same run, bit for bit on CPU, and
 --resume continues it exactly (the learning rate is a function of the epoch, the torch RNG state
-is checkpointed). Under torchrun --batch-size stays the global batch, split evenly over ranks, so
-a run gives the same updates at any world size up to float rounding; rank 0 alone writes files.
+is checkpointed), but for --free-run-minutes' carried-on free runs, which start afresh on a
+resume. Under torchrun --batch-size stays the global batch, split evenly over ranks, so a run
+gives the same updates at any world size up to float rounding; rank 0 alone writes files.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from torch import nn
 
 from engine import normalise
 from engine.contract import FEATURE_NAMES, MANIFEST_NAME, POSE_DIM
+from engine.plausibility import fit_body_range
 from engine.errors import UsageError
 from export import closed_loop, distributed
 from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
@@ -31,6 +33,7 @@ from export.checkpoint import load_init, load_resume, log_init_range, run_facts,
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
+from export.free_run_loss import BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms
 from export.recovery import RECOVERY_FRACTION, add_recovery
 from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
 
@@ -102,6 +105,12 @@ class Recipe:
     velocity_dropout: float = 0.0  # velocity head: the fraction of windows not told the previous pose
     recovery: float = 0.0  # the fraction of windows turned into recovery demonstrations (export/recovery.py)
     span: torch.Tensor | None = None  # (66,) metres per normalised unit, for the recovery offsets
+    free_run: float = 0.0  # the free-run loss's weight (export/free_run_loss.py), 0: off
+    free_run_frames: int = 0
+    free_run_lead: int = 0
+    free_run_score: FreeRunScore | None = None
+    free_run_pool: FreeRunPool | None = None  # --free-run-minutes: free runs that carry on across updates
+    free_run_body: float = BODY_WEIGHT  # the body and range term's weight against the speed term
 
 
 def train(args, feature_names: list[str] | None) -> int:
@@ -114,6 +123,8 @@ def train(args, feature_names: list[str] | None) -> int:
     rank, world, device = distributed.setup(args.device)
     if args.batch_size % world:
         raise UsageError(f"--batch-size {args.batch_size} must divide evenly over {world} processes")
+    if world > 1 and getattr(args, "free_run", 0):  # its rollout steps the bare model, outside DDP's one forward
+        raise UsageError("--free-run runs in one process; start dancer train without torchrun")
     log = print if rank == 0 else (lambda *a, **k: None)
     make_deterministic(args.threads, args.seed)
 
@@ -306,10 +317,24 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     log(f"pose noise {pose_noise:g}" + (" (this head's default)" if args.pose_noise is None else ""))
     recovery = default_recovery(cfg) if args.recovery is None else args.recovery
     log(f"recovery demonstrations in {recovery:g} of the windows" + (" (this head's default)" if args.recovery is None else ""))
+    span = normalise.pose_span(windows.norms.pose_min, windows.norms.pose_max)
+    free_run = getattr(args, "free_run", 0.0)
+    score = pool = None
+    if free_run > 0:
+        body = fit_body_range(np.concatenate([r.motion.reshape(-1, POSE_DIM) for r in windows.dataset.split("train")]))
+        score = FreeRunScore(span, windows.norms.pose_min, body["lo"], body["hi"], device)
+        minutes = getattr(args, "free_run_minutes", 0.0)
+        log(f"free-run loss: weight {free_run:g} (body {args.free_run_body:g}), {args.free_run_frames} frames scored after {args.free_run_lead} "
+            "unscored, " + (f"carried on across updates for up to {minutes:g} min" if minutes > 0
+                            else "from a true moment of each window"))
+        if minutes > 0:
+            pool = FreeRunPool([windows.norms.frames(r.motion, r.features) for r in windows.dataset.split("train")],
+                               args.batch_size, minutes, device)
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
                   args.auto_condition_loss, cfg.velocity_dropout, recovery,
-                  torch.as_tensor(normalise.pose_span(windows.norms.pose_min, windows.norms.pose_max),
-                                  dtype=torch.float32, device=device))
+                  torch.as_tensor(span, dtype=torch.float32, device=device), free_run,
+                  getattr(args, "free_run_frames", 0), getattr(args, "free_run_lead", 0), score, pool,
+                  getattr(args, "free_run_body", BODY_WEIGHT))
 
 
 # --- the loop ------------------------------------------------------------------------------------
@@ -375,6 +400,7 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
     """The gradient of one batch, clipped (the caller steps the optimiser) -> (summed NLL, frames,
     1.0 if the gradient is not finite), summed over every rank so that all stop together.
     x (B, T, POSE_DIM + F) inputs, y (B, T, POSE_DIM) next poses, normalised."""
+    clean = x
     x, y = add_recovery(x, y, recipe.recovery, recipe.span)
     x, noise = add_pose_noise(x, recipe.pose_noise, recipe.walk_scale, run.device)
     gen_now = gen_frames_at(step, recipe.gen_max, recipe.warmup_steps)
@@ -390,7 +416,16 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
         loss, n = closed_loop_loss(pi, mu, sigma, y, gen, scale)
         s = s.detach()  # the logged train NLL stays the NLL of every frame
     run.optimizer.zero_grad(set_to_none=True)
-    (loss / n).backward()
+    loss = loss / n
+    if recipe.free_run > 0:  # the model's own rollout, scored on speed and shape (export/free_run_loss.py)
+        if recipe.free_run_pool is not None:
+            speed, body = recipe.free_run_pool.terms(run.model, recipe.free_run_score, recipe.free_run_frames,
+                                                     recipe.free_run_lead)
+        else:
+            speed, body = free_run_terms(run.model, clean, recipe.free_run_score, recipe.free_run_frames,
+                                         recipe.free_run_lead)
+        loss = loss + recipe.free_run * (speed + recipe.free_run_body * body)
+    loss.backward()
     grad_norm = nn.utils.clip_grad_norm_(run.model.parameters(), GRAD_CLIP_NORM)
     return tuple(distributed.all_sum([s.item(), float(n), float(not torch.isfinite(grad_norm))], run.world,
                                      run.device))

@@ -229,3 +229,17 @@ def test_a_resumed_runs_card_reproduces_both_invocations(tmp_path, random_checkp
     resumed = dict(random_checkpoint_dict, args=dict(args, resume=True))
     lines = [ln for ln in model_card(resumed, None, report, 1).splitlines() if ln.startswith("dancer train")]
     assert len(lines) == 2 and lines[1] == lines[0] + " --resume" and "--resume" not in lines[0]
+
+
+def test_a_fine_tuned_runs_card_says_where_it_started(tmp_path, random_checkpoint_dict):
+    """A run started with --init names its starting checkpoint before its train line; a run from
+    random weights says nothing of the kind."""
+    from export.model_card import model_card
+    from export.onnx import export_checkpoint
+    tuned = dict(random_checkpoint_dict, args={"preset": "small", "init": "runs/a/best.pt", "free_run": 100.0})
+    report = export_checkpoint(tuned, tmp_path / "m.onnx", parity_steps=10)
+    lines = model_card(tuned, None, report, 1).splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("dancer train"))
+    assert lines[i - 1].startswith("# fine-tuned from runs/a/best.pt") and "--init runs/a/best.pt" in lines[i]
+    plain = dict(random_checkpoint_dict, args={"preset": "small"})
+    assert "# fine-tuned from" not in model_card(plain, None, report, 1)

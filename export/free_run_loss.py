@@ -1,0 +1,248 @@
+"""Free-run training, `dancer train --free-run W`: each update the model also dances on its own for a
+few seconds, fed its own sampled poses put back on the skeleton (as the engine's bone lock does),
+and that free run is scored by what a free run must keep: the dancer's speed, part by part and
+second by second, and a body shape and place inside the training set's ranges. W weighs it against
+the per-frame NLL.
+
+Why: the NLL scores only one step from a true history. Free-running, the bare model's motion
+gains energy until a limb swings into the body and the shape folds (models/default.md, "Why the
+bare model falls"). Nothing in a one-step loss sees that growth; a loss on the model's own rollout
+does. The rollout is differentiable: a component is drawn (no gradient), the pose is its mean plus
+its spread times a standard normal draw (the reparameterisation), and the gradient flows back
+through the fed-back poses and the recurrent state, truncated every CHUNK_FRAMES frames (the bare
+model's dynamics depend on the last few poses).
+
+The bone lock belongs in the loop: measured on the previous default (64 validation windows, 8.7 s
+free runs), without it the free run's eighth second is 6 % faster than the dancer's and its body
+measures leave the training range by 4.5 mm a frame on average; with it, 27 % faster and 60 mm. A free-run loss without the lock
+trained the wrong dynamics (the bare model fell no later: 7.5-8.8 s against 8.8 s, 96 runs); with
+it, the fall moved to 39 s within two epochs.
+
+Where the run starts: from a true moment of the window (after WARMUP_FRAMES true frames), then
+`lead` frames unscored, so the scored part starts from the model's own drifted state; or, with
+`FreeRunPool` (`--free-run-minutes`), where the same dancer's previous update left off, so the loss
+meets states minutes into a free run.
+
+The speed term compares, per second and per body part (both hands, both ankles, all joints),
+log(mean speed) of the free run with the dancer's own over the same frames and music: a free run
+may dance differently from the recording but not faster or calmer. The body term is the distance
+in metres (uprightness in cos) by which each measure of engine.plausibility leaves the training
+set's [lo, hi], plus by how far each coordinate leaves the training range (the engine's two
+bad-output rules, without their margins), summed per frame and averaged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
+from engine.plausibility import BODY_MEASURES
+from engine.skeleton import FK_ORDER, INDEX, PARENTS
+from export.model import MDRNN
+
+CHUNK_FRAMES = 30  # truncated backpropagation: state and fed-back pose are cut every this many frames
+BLOCK_FRAMES = FPS  # the speed term compares one second at a time
+SPEED_FLOOR_MPS = 0.05  # added inside the log: a still dancer's second is not infinitely far from 0.01 m/s
+BODY_WEIGHT = 30.0  # per metre of body excess against one unit of squared log speed ratio
+WARMUP_FRAMES = 30  # true frames the rollout's state has seen before it starts, at least
+_PARTS = {"hands": ("l_hand", "r_hand"), "feet": ("l_ankle", "r_ankle")}
+_DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")  # BODY_MEASURES' order
+
+
+def reparameterised_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """One draw of the mixture with a gradient through the drawn component's mean and spread:
+    pi_logits (B, K), mu (B, K, D), sigma (B, K, D) -> (B, D). The component is chosen as the
+    engine's sampler chooses it (softmax of the logits); the choice itself carries no gradient."""
+    with torch.no_grad():
+        k = torch.multinomial(torch.softmax(pi_logits, dim=-1), 1)[:, 0]
+    rows = torch.arange(mu.shape[0], device=mu.device)
+    return mu[rows, k] + sigma[rows, k] * torch.randn_like(mu[:, 0])
+
+
+def lock_to_bones(noisy: torch.Tensor, clean: torch.Tensor, span: torch.Tensor, pose_min: torch.Tensor) -> torch.Tensor:
+    """The engine's bone lock (engine.skeleton.project_to_bones) in torch, differentiable:
+    noisy, clean (..., 66) normalised units -> (..., 66) units, `noisy` with every bone at `clean`'s
+    length, directions and the root kept. span, pose_min (66,) metres per unit and the range's
+    minimum."""
+    old = (noisy * span + pose_min).unflatten(-1, JOINT_SHAPE)
+    ref = (clean * span + pose_min).unflatten(-1, JOINT_SHAPE)
+    new = [None] * len(PARENTS)
+    for j in FK_ORDER:
+        p = PARENTS[j]
+        if p < 0:
+            new[j] = old[..., j, :]
+            continue
+        bone = old[..., j, :] - old[..., p, :]
+        length = (ref[..., j, :] - ref[..., p, :]).norm(dim=-1, keepdim=True)
+        new[j] = new[p] + bone * (length / bone.norm(dim=-1, keepdim=True).clamp_min(1e-9))
+    return ((torch.stack(new, dim=-2).flatten(-2) - pose_min) / span).to(noisy.dtype)
+
+
+def roll(model: MDRNN, feats: torch.Tensor, state, pose: torch.Tensor, lead: int, frames: int,
+         on_bones=lambda pose: pose, chunk: int = CHUNK_FRAMES):
+    """The free run itself: from `state` and the last pose (B, 66), the model hears feats (B, >= lead
+    + frames, F) and is fed its own draws, each through `on_bones` (the lock): `lead` frames without
+    a gradient, then `frames` with one, truncated every `chunk` -> (anchor (B, 66) the pose the
+    scored part starts from, drawn (B, frames, 66), the state after, the last pose)."""
+    with torch.no_grad():
+        for t in range(lead):
+            pi, mu, sigma, state = model.step(torch.cat([pose, feats[:, t]], dim=-1), state)
+            pose = on_bones(reparameterised_sample(pi, mu, sigma))
+    anchor, out = pose, []
+    for t in range(lead, lead + frames):
+        if (t - lead) % chunk == 0:
+            state = [(h.detach(), c.detach()) for h, c in state]
+            pose = pose.detach()
+        pi, mu, sigma, state = model.step(torch.cat([pose, feats[:, t]], dim=-1), state)
+        pose = on_bones(reparameterised_sample(pi, mu, sigma))
+        out.append(pose)
+    return anchor, torch.stack(out, dim=1), state, pose
+
+
+def free_run(model: MDRNN, x: torch.Tensor, start: int, frames: int, chunk: int = CHUNK_FRAMES,
+             lead: int = 0, lock: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """x (B, T, 66 + F) true inputs; the model reads x[:, :start] as given, then feeds back its own
+    draws with x's features: first `lead` frames without a gradient (the free run's own drifted
+    states, where a bare model falls), then `frames` frames with one ->
+    (anchor (B, 66), drawn (B, frames, 66)) normalised units: the pose the scored part starts from
+    (frame start + lead) and the draws for frames start + lead + 1 on. No gradient reaches the
+    warm-up or the lead. lock (span, pose_min) (66,) each: every draw goes back onto the start
+    pose's bone lengths before it is fed back and scored, as the engine's bone lock does
+    (`lock_to_bones`)."""
+    bones = x[:, start, :POSE_DIM]
+    with torch.no_grad():
+        _, _, _, state = model(x[:, :start])
+    anchor, drawn, _, _ = roll(model, x[:, start:, POSE_DIM:], state, x[:, start, :POSE_DIM], lead, frames,
+                               (lambda p: p) if lock is None else (lambda p: lock_to_bones(p, bones, *lock)), chunk)
+    return anchor, drawn
+
+
+class FreeRunScore:
+    """The free run's score against the true motion of the same frames. span, pose_min (66,) metres
+    per unit and the training range's minimum; body_lo, body_hi (6,) the training set's range of
+    each BODY_MEASURES measure (engine.plausibility.fit_body_range)."""
+
+    def __init__(self, span: np.ndarray, pose_min: np.ndarray, body_lo, body_hi, device=None):
+        f = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32, device=device)  # noqa: E731
+        self.span, self.pose_min = f(span), f(pose_min)
+        self.lo, self.hi = f(body_lo), f(body_hi)
+        self.parts = [torch.tensor([INDEX[j] for j in joints], device=device) for joints in _PARTS.values()]
+        self.dist = torch.tensor([INDEX[j] for j in _DISTANCE_JOINTS], device=device)
+        assert len(_DISTANCE_JOINTS) + 1 == len(BODY_MEASURES)
+
+    def metres(self, units: torch.Tensor) -> torch.Tensor:
+        """(..., 66) units -> (..., 22, 3) metres."""
+        return (units * self.span + self.pose_min).unflatten(-1, JOINT_SHAPE)
+
+    def speeds(self, p: torch.Tensor) -> torch.Tensor:
+        """p (B, T, 22, 3) metres -> (B, T // BLOCK_FRAMES, parts + 1) mean speed m/s per second and
+        part (hands, feet, every joint)."""
+        v = (p[:, 1:] - p[:, :-1]).norm(dim=-1) * FPS  # (B, T - 1, 22)
+        n = v.shape[1] // BLOCK_FRAMES * BLOCK_FRAMES
+        v = v[:, :n].unflatten(1, (-1, BLOCK_FRAMES)).mean(2)  # (B, blocks, 22)
+        return torch.stack([v[..., j].mean(-1) for j in self.parts] + [v.mean(-1)], dim=-1)
+
+    def body_excess(self, p: torch.Tensor) -> torch.Tensor:
+        """p (..., 22, 3) metres -> (..., 6): how far each body measure is outside [lo, hi] (0 inside)."""
+        root = p[..., INDEX["root"], :]
+        d = (p[..., self.dist, :] - root.unsqueeze(-2)).norm(dim=-1)
+        spine = p[..., INDEX["neck"], :] - root
+        up = spine[..., 2] / spine.norm(dim=-1).clamp_min(1e-6)
+        m = torch.cat([d, up.unsqueeze(-1)], dim=-1)
+        return torch.relu(self.lo - m) + torch.relu(m - self.hi)
+
+    def range_excess(self, p: torch.Tensor) -> torch.Tensor:
+        """p (..., 22, 3) metres -> (..., 66): how far each coordinate is outside the training range
+        (0 inside), the engine's other rule (engine.loop.range_bounds_m, here without its margin)."""
+        flat = p.flatten(-2)
+        return torch.relu(self.pose_min - flat) + torch.relu(flat - (self.pose_min + self.span))
+
+    def __call__(self, anchor: torch.Tensor, drawn: torch.Tensor, true_from: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """anchor (B, 66) and drawn (B, T, 66) the free run's units (free_run's outputs), true_from
+        (B, T + 1, 66) the true poses of the same frames -> (speed term, body term), scalars: the
+        mean squared log ratio of the per-second part speeds, and per frame the mean summed excess
+        of the body measures and of the coordinates over their training ranges."""
+        gen = self.metres(torch.cat([anchor.unsqueeze(1), drawn], dim=1))
+        true = self.metres(true_from)
+        log_ratio = torch.log(self.speeds(gen) + SPEED_FLOOR_MPS) - torch.log(self.speeds(true) + SPEED_FLOOR_MPS)
+        excess = self.body_excess(gen[:, 1:]).sum(-1) + self.range_excess(gen[:, 1:]).sum(-1)
+        return (log_ratio ** 2).mean(), excess.mean()
+
+
+def free_run_terms(model: MDRNN, x: torch.Tensor, score: FreeRunScore, frames: int, lead: int = 0,
+                   generator_start: int | None = None, lock: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """One update's free run: from a random start frame (at least WARMUP_FRAMES in, leaving
+    lead + frames true frames after it; drawn from torch's global generator unless generator_start
+    is given), `lead` unscored frames then `frames` scored, on the skeleton (lock) as the engine
+    runs -> score's (speed term, body term).
+    x (B, T, 66 + F) the window's clean inputs, normalised."""
+    T = x.shape[1]
+    latest = T - lead - frames - 1
+    if latest < WARMUP_FRAMES:
+        raise ValueError(f"windows of {T} frames are too short for a free run of {lead} + {frames} frames")
+    start = generator_start if generator_start is not None else int(torch.randint(WARMUP_FRAMES, latest + 1, ()))
+    anchor, drawn = free_run(model, x, start, frames, lead=lead, lock=(score.span, score.pose_min) if lock else None)
+    return score(anchor, drawn, x[:, start + lead:start + lead + frames + 1, :POSE_DIM])
+
+
+class FreeRunPool:
+    """Free runs that carry on across updates, for `--free-run-minutes M`: `rows` dancers, each
+    dancing alone through a training recording (looped, as `dancer evaluate` loops the music), each
+    update taking up where its last left off, until after M minutes of its own dancing (or, with
+    probability RESTART_P per update, sooner, so the ages stay spread) it is put back at a true
+    moment. Why: a window's free run reaches at most its length (10 s at --seq-len 300); a model
+    trained there falls minutes later (measured: a median of 173 s), from states no window holds,
+    and then stays fallen. Here the loss meets the model's own state at every age, fallen ones
+    included, and the body and range terms pull it back from there.
+
+    frames: each training recording's model inputs (T_r, 66 + F) float32, normalised."""
+
+    RESTART_P = 0.02
+
+    def __init__(self, frames: list[np.ndarray], rows: int, max_minutes: float, device=None):
+        self.seqs = [torch.as_tensor(f, device=device) for f in frames]
+        self.rows, self.max_frames = rows, int(max_minutes * 60 * FPS)
+        self.rec = torch.zeros(rows, dtype=torch.long)
+        self.pos = torch.zeros(rows, dtype=torch.long)  # the next frame each dancer hears
+        self.age = torch.full((rows,), self.max_frames)  # frames danced alone; at the maximum: restart
+        self.state, self.pose, self.bones = None, None, None
+
+    def _inputs(self, n: int) -> torch.Tensor:
+        """(rows, n, 66 + F): each dancer's recording from its position on, looped."""
+        return torch.stack([s[(p + torch.arange(n)) % len(s)] for s, p in
+                            zip((self.seqs[int(r)] for r in self.rec), self.pos)])
+
+    def _restart(self, model: MDRNN, which: torch.Tensor) -> None:
+        """Put the dancers flagged in `which` (rows,) bool back at a random true moment, their
+        state warmed up on WARMUP_FRAMES true frames before it."""
+        idx = torch.nonzero(which)[:, 0]
+        self.rec[idx] = torch.randint(len(self.seqs), (len(idx),))
+        self.pos[idx] = torch.stack([torch.randint(WARMUP_FRAMES, len(self.seqs[int(r)]), ()) for r in self.rec[idx]])
+        warm = torch.stack([self.seqs[int(r)][int(p) - WARMUP_FRAMES:int(p)] for r, p in zip(self.rec[idx], self.pos[idx])])
+        with torch.no_grad():
+            _, _, _, state = model(warm)
+        true = torch.stack([self.seqs[int(r)][int(p), :POSE_DIM] for r, p in zip(self.rec[idx], self.pos[idx])])
+        if self.state is None:
+            self.state = [(h.new_zeros(self.rows, h.shape[1]), c.new_zeros(self.rows, c.shape[1])) for h, c in state]
+            self.pose, self.bones = true.new_zeros(self.rows, POSE_DIM), true.new_zeros(self.rows, POSE_DIM)
+        for (h, c), (h1, c1) in zip(self.state, state):
+            h[idx], c[idx] = h1, c1
+        self.pose[idx], self.bones[idx] = true, true
+        self.age[idx] = 0
+
+    def terms(self, model: MDRNN, score: FreeRunScore, frames: int, lead: int,
+              chunk: int = CHUNK_FRAMES) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every dancer on: `lead` frames unscored, then `frames` scored -> score's (speed term,
+        body term); the dancers keep their new state, pose and place for the next update."""
+        done = (self.age >= self.max_frames) | (torch.rand(self.rows) < self.RESTART_P)
+        if bool(done.any()):
+            self._restart(model, done)
+        x = self._inputs(lead + frames + 1)  # features heard, and the true poses for the speed term
+        anchor, drawn, state, pose = roll(model, x[..., POSE_DIM:], self.state, self.pose, lead, frames,
+                                          lambda p: lock_to_bones(p, self.bones, score.span, score.pose_min), chunk)
+        self.state = [(h.detach(), c.detach()) for h, c in state]
+        self.pose = pose.detach()
+        self.pos += lead + frames
+        self.age += lead + frames
+        return score(anchor, drawn, x[:, lead:lead + frames + 1, :POSE_DIM])
