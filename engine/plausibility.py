@@ -31,13 +31,13 @@ from engine.contract import JOINT_SHAPE, POSE_DIM
 from engine.skeleton import INDEX
 
 BODY_MEASURES = ("head_root_m", "l_hand_root_m", "r_hand_root_m", "l_foot_root_m", "r_foot_root_m", "torso_up")
-_DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")
+DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")  # the distance measures' joints, in order
 BODY_MARGIN_FRACTION = 0.25  # of a distance's training span, each side
 BODY_MARGIN_MIN_M = 0.10  # metres: never tighter than this (a steady dancer's head-root span is ~2 cm)
 UPRIGHT_MARGIN = 0.25  # in cos: a dancer who leaned to 60 degrees in training may lean to ~70
 OFF = (np.full(len(BODY_MEASURES), -np.inf), np.full(len(BODY_MEASURES), np.inf))  # bounds of a model without body_range
 _ROOT, _NECK = INDEX["root"], INDEX["neck"]
-_DISTANCE_INDEX = np.array([INDEX[name] for name in _DISTANCE_JOINTS], np.int64)
+_DISTANCE_INDEX = np.array([INDEX[name] for name in DISTANCE_JOINTS], np.int64)
 
 
 def body_measures(poses: np.ndarray) -> np.ndarray:
@@ -46,7 +46,7 @@ def body_measures(poses: np.ndarray) -> np.ndarray:
     p = p.reshape(p.shape[:-1] + JOINT_SHAPE) if p.shape[-1] == POSE_DIM else p
     root = p[..., INDEX["root"], :]
     out = np.empty(p.shape[:-2] + (len(BODY_MEASURES),))
-    for i, name in enumerate(_DISTANCE_JOINTS):
+    for i, name in enumerate(DISTANCE_JOINTS):
         out[..., i] = np.linalg.norm(p[..., INDEX[name], :] - root, axis=-1)
     spine = p[..., INDEX["neck"], :] - root
     out[..., -1] = spine[..., 2] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-9)

@@ -14,8 +14,8 @@ model's dynamics depend on the last few poses).
 
 The bone lock belongs in the loop: measured on the previous default (64 validation windows, 8.7 s
 free runs), without it the free run's eighth second is 6 % faster than the dancer's and its body
-measures leave the training range by 4.5 mm a frame on average; with it, 27 % faster and 60 mm. A free-run loss without the lock
-trained the wrong dynamics (the bare model fell no later: 7.5-8.8 s against 8.8 s, 96 runs); with
+measures leave the training range by 4.5 mm a frame on average; with it, 27 % faster and 60 mm.
+A free-run loss without the lock trained the wrong dynamics (the bare model fell no later: 7.5-8.8 s against 8.8 s, 96 runs); with
 it, the fall moved to 39 s within two epochs.
 
 Where the run starts: from a true moment of the window (after WARMUP_FRAMES true frames), then
@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
-from engine.plausibility import BODY_MEASURES
+from engine.plausibility import DISTANCE_JOINTS
 from engine.skeleton import FK_ORDER, INDEX, PARENTS
 from export.model import MDRNN
 
@@ -47,7 +47,6 @@ SPEED_FLOOR_MPS = 0.05  # added inside the log: a still dancer's second is not i
 BODY_WEIGHT = 30.0  # per metre of body excess against one unit of squared log speed ratio
 WARMUP_FRAMES = 30  # true frames the rollout's state has seen before it starts, at least
 _PARTS = {"hands": ("l_hand", "r_hand"), "feet": ("l_ankle", "r_ankle")}
-_DISTANCE_JOINTS = ("head", "l_hand", "r_hand", "l_ankle", "r_ankle")  # BODY_MEASURES' order
 
 
 def reparameterised_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
@@ -128,8 +127,7 @@ class FreeRunScore:
         self.span, self.pose_min = f(span), f(pose_min)
         self.lo, self.hi = f(body_lo), f(body_hi)
         self.parts = [torch.tensor([INDEX[j] for j in joints], device=device) for joints in _PARTS.values()]
-        self.dist = torch.tensor([INDEX[j] for j in _DISTANCE_JOINTS], device=device)
-        assert len(_DISTANCE_JOINTS) + 1 == len(BODY_MEASURES)
+        self.dist = torch.tensor([INDEX[j] for j in DISTANCE_JOINTS], device=device)  # BODY_MEASURES' order
 
     def metres(self, units: torch.Tensor) -> torch.Tensor:
         """(..., 66) units -> (..., 22, 3) metres."""
@@ -171,18 +169,18 @@ class FreeRunScore:
 
 
 def free_run_terms(model: MDRNN, x: torch.Tensor, score: FreeRunScore, frames: int, lead: int = 0,
-                   generator_start: int | None = None, lock: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                   generator_start: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """One update's free run: from a random start frame (at least WARMUP_FRAMES in, leaving
     lead + frames true frames after it; drawn from torch's global generator unless generator_start
-    is given), `lead` unscored frames then `frames` scored, on the skeleton (lock) as the engine
-    runs -> score's (speed term, body term).
+    is given), `lead` unscored frames then `frames` scored, on the skeleton as the engine runs ->
+    score's (speed term, body term).
     x (B, T, 66 + F) the window's clean inputs, normalised."""
     T = x.shape[1]
     latest = T - lead - frames - 1
     if latest < WARMUP_FRAMES:
         raise ValueError(f"windows of {T} frames are too short for a free run of {lead} + {frames} frames")
     start = generator_start if generator_start is not None else int(torch.randint(WARMUP_FRAMES, latest + 1, ()))
-    anchor, drawn = free_run(model, x, start, frames, lead=lead, lock=(score.span, score.pose_min) if lock else None)
+    anchor, drawn = free_run(model, x, start, frames, lead=lead, lock=(score.span, score.pose_min))
     return score(anchor, drawn, x[:, start + lead:start + lead + frames + 1, :POSE_DIM])
 
 

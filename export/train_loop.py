@@ -24,7 +24,6 @@ from torch import nn
 
 from engine import normalise
 from engine.contract import FEATURE_NAMES, MANIFEST_NAME, POSE_DIM
-from engine.plausibility import fit_body_range
 from engine.errors import UsageError
 from export import closed_loop, distributed
 from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
@@ -123,7 +122,7 @@ def train(args, feature_names: list[str] | None) -> int:
     rank, world, device = distributed.setup(args.device)
     if args.batch_size % world:
         raise UsageError(f"--batch-size {args.batch_size} must divide evenly over {world} processes")
-    if world > 1 and getattr(args, "free_run", 0):  # its rollout steps the bare model, outside DDP's one forward
+    if world > 1 and args.free_run:  # its rollout steps the bare model, outside DDP's one forward
         raise UsageError("--free-run runs in one process; start dancer train without torchrun")
     log = print if rank == 0 else (lambda *a, **k: None)
     make_deterministic(args.threads, args.seed)
@@ -147,7 +146,7 @@ def train(args, feature_names: list[str] | None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] <= progress.epoch] if args.resume else []
     facts = run_facts(args, dataset, windows.norms, feature_names)
-    recipe = make_recipe(args, windows, len(run.loader), device, log, cfg)
+    recipe = make_recipe(args, windows, len(run.loader), device, log, cfg, facts["body_range"])
     status = epoch_loop(run, recipe, progress, rows, facts, t_start)
     if world > 1:  # together: a rank that tore its group down while rank 0 still wrote files aborted
         torch.distributed.barrier()  # ("terminate called without an active exception", 1 run in 8)
@@ -305,7 +304,7 @@ def default_recovery(cfg: MDRNNConfig) -> float:
 
 
 def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.device, log,
-                cfg: MDRNNConfig) -> Recipe:
+                cfg: MDRNNConfig, body_range: dict) -> Recipe:
     """The per-update settings from the options (and the training data, for the drift noise's step)."""
     gt_frames, gen_max = parse_auto_condition(args.auto_condition) or (args.seq_len, 0)
     warmup_steps = args.auto_condition_warmup * batches_per_epoch
@@ -318,13 +317,11 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     recovery = default_recovery(cfg) if args.recovery is None else args.recovery
     log(f"recovery demonstrations in {recovery:g} of the windows" + (" (this head's default)" if args.recovery is None else ""))
     span = normalise.pose_span(windows.norms.pose_min, windows.norms.pose_max)
-    free_run = getattr(args, "free_run", 0.0)
     score = pool = None
-    if free_run > 0:
-        body = fit_body_range(np.concatenate([r.motion.reshape(-1, POSE_DIM) for r in windows.dataset.split("train")]))
-        score = FreeRunScore(span, windows.norms.pose_min, body["lo"], body["hi"], device)
-        minutes = getattr(args, "free_run_minutes", 0.0)
-        log(f"free-run loss: weight {free_run:g} (body {args.free_run_body:g}), {args.free_run_frames} frames scored after {args.free_run_lead} "
+    if args.free_run > 0:  # body_range: the run's facts' (run_facts), the training split's
+        score = FreeRunScore(span, windows.norms.pose_min, body_range["lo"], body_range["hi"], device)
+        minutes = args.free_run_minutes
+        log(f"free-run loss: weight {args.free_run:g} (body {args.free_run_body:g}), {args.free_run_frames} frames scored after {args.free_run_lead} "
             "unscored, " + (f"carried on across updates for up to {minutes:g} min" if minutes > 0
                             else "from a true moment of each window"))
         if minutes > 0:
@@ -332,9 +329,8 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
                                args.batch_size, minutes, device)
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
                   args.auto_condition_loss, cfg.velocity_dropout, recovery,
-                  torch.as_tensor(span, dtype=torch.float32, device=device), free_run,
-                  getattr(args, "free_run_frames", 0), getattr(args, "free_run_lead", 0), score, pool,
-                  getattr(args, "free_run_body", BODY_WEIGHT))
+                  torch.as_tensor(span, dtype=torch.float32, device=device), args.free_run,
+                  args.free_run_frames, args.free_run_lead, score, pool, args.free_run_body)
 
 
 # --- the loop ------------------------------------------------------------------------------------
