@@ -23,9 +23,11 @@ Where the run starts: from a true moment of the window (after WARMUP_FRAMES true
 `FreeRunPool` (`--free-run-minutes`), where the same dancer's previous update left off, so the loss
 meets states minutes into a free run.
 
-The speed term compares, per second and per body part (both hands, both ankles, all joints),
-log(mean speed) of the free run with the dancer's own over the same frames and music: a free run
-may dance differently from the recording but not faster or calmer. The body term is the distance
+The speed term compares, per second and per body part (both hands, both ankles, all joints, and
+the root's bounce over the feet), log(mean speed) of the free run with the dancer's own over the
+same frames and music: a free run may dance differently from the recording but not faster or
+calmer. Pool dancers that hear silence or noise (`--free-run-hear`) have no dancer to match and
+are scored on the body term alone. The body term is the distance
 in metres (uprightness in cos) by which each measure of engine.plausibility leaves the training
 set's [lo, hi], plus by how far each coordinate leaves the training range (the engine's two
 bad-output rules, without their margins), summed per frame and averaged.
@@ -36,9 +38,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
+from engine.contract import FPS, JOINT_SHAPE, POSE_DIM, SAMPLE_RATE
 from engine.plausibility import DISTANCE_JOINTS
-from engine.skeleton import FK_ORDER, INDEX, PARENTS
+from engine.skeleton import FK_ORDER, FOOT_JOINTS, INDEX, PARENTS
 from export.model import MDRNN
 
 CHUNK_FRAMES = 30  # truncated backpropagation: state and fed-back pose are cut every this many frames
@@ -46,6 +48,9 @@ BLOCK_FRAMES = FPS  # the speed term compares one second at a time
 SPEED_FLOOR_MPS = 0.05  # added inside the log: a still dancer's second is not infinitely far from 0.01 m/s
 BODY_WEIGHT = 30.0  # per metre of body excess against one unit of squared log speed ratio
 WARMUP_FRAMES = 30  # true frames the rollout's state has seen before it starts, at least
+HEAR_OTHER = 0.375  # --free-run-hear's default: of 8 pool dancers, about one each on another song, silence, noise
+NOISE_SECONDS = 60.0  # the pool's white noise, looped
+TRAIN_NOISE_SEED = 1  # engine.music.make_stimulus's seed; dancer evaluate's noise condition uses 0
 _PARTS = {"hands": ("l_hand", "r_hand"), "feet": ("l_ankle", "r_ankle")}
 
 
@@ -128,18 +133,23 @@ class FreeRunScore:
         self.lo, self.hi = f(body_lo), f(body_hi)
         self.parts = [torch.tensor([INDEX[j] for j in joints], device=device) for joints in _PARTS.values()]
         self.dist = torch.tensor([INDEX[j] for j in DISTANCE_JOINTS], device=device)  # BODY_MEASURES' order
+        self.feet = torch.tensor(FOOT_JOINTS, device=device)  # the bounce's floor (export.measures.root_height)
 
     def metres(self, units: torch.Tensor) -> torch.Tensor:
         """(..., 66) units -> (..., 22, 3) metres."""
         return (units * self.span + self.pose_min).unflatten(-1, JOINT_SHAPE)
 
     def speeds(self, p: torch.Tensor) -> torch.Tensor:
-        """p (B, T, 22, 3) metres -> (B, T // BLOCK_FRAMES, parts + 1) mean speed m/s per second and
-        part (hands, feet, every joint)."""
+        """p (B, T, 22, 3) metres -> (B, T // BLOCK_FRAMES, 4) mean speed m/s per second of the
+        hands, the feet, every joint, and the bounce (the root's height over the lower foot,
+        export.measures.root_bounce): the bounce is a music coupling of its own (flux_low), small
+        beside the joints' speeds, so it is kept apart rather than lost in "every joint"."""
         v = (p[:, 1:] - p[:, :-1]).norm(dim=-1) * FPS  # (B, T - 1, 22)
+        height = p[..., INDEX["root"], 2] - p[..., self.feet, 2].min(-1).values  # (B, T)
+        v = torch.cat([v, ((height[:, 1:] - height[:, :-1]).abs() * FPS).unsqueeze(-1)], dim=-1)
         n = v.shape[1] // BLOCK_FRAMES * BLOCK_FRAMES
-        v = v[:, :n].unflatten(1, (-1, BLOCK_FRAMES)).mean(2)  # (B, blocks, 22)
-        return torch.stack([v[..., j].mean(-1) for j in self.parts] + [v.mean(-1)], dim=-1)
+        v = v[:, :n].unflatten(1, (-1, BLOCK_FRAMES)).mean(2)  # (B, blocks, 23): the joints, the bounce
+        return torch.stack([v[..., j].mean(-1) for j in self.parts] + [v[..., :-1].mean(-1), v[..., -1]], dim=-1)
 
     def body_excess(self, p: torch.Tensor) -> torch.Tensor:
         """p (..., 22, 3) metres -> (..., 6): how far each body measure is outside [lo, hi] (0 inside)."""
@@ -156,15 +166,22 @@ class FreeRunScore:
         flat = p.flatten(-2)
         return torch.relu(self.pose_min - flat) + torch.relu(flat - (self.pose_min + self.span))
 
-    def __call__(self, anchor: torch.Tensor, drawn: torch.Tensor, true_from: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(self, anchor: torch.Tensor, drawn: torch.Tensor, true_from: torch.Tensor,
+                 timed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """anchor (B, 66) and drawn (B, T, 66) the free run's units (free_run's outputs), true_from
         (B, T + 1, 66) the true poses of the same frames -> (speed term, body term), scalars: the
         mean squared log ratio of the per-second part speeds, and per frame the mean summed excess
-        of the body measures and of the coordinates over their training ranges."""
+        of the body measures and of the coordinates over their training ranges. timed (B,) bool:
+        the rows whose true poses were danced to what the free run heard (default all); only they
+        have a speed to keep (silence and noise have no recorded dance), every row has a body."""
         gen = self.metres(torch.cat([anchor.unsqueeze(1), drawn], dim=1))
-        true = self.metres(true_from)
-        log_ratio = torch.log(self.speeds(gen) + SPEED_FLOOR_MPS) - torch.log(self.speeds(true) + SPEED_FLOOR_MPS)
         excess = self.body_excess(gen[:, 1:]).sum(-1) + self.range_excess(gen[:, 1:]).sum(-1)
+        if timed is None:
+            timed = torch.ones(gen.shape[0], dtype=torch.bool, device=gen.device)
+        if not bool(timed.any()):
+            return gen.new_zeros(()), excess.mean()
+        true = self.metres(true_from[timed])
+        log_ratio = torch.log(self.speeds(gen[timed]) + SPEED_FLOOR_MPS) - torch.log(self.speeds(true) + SPEED_FLOOR_MPS)
         return (log_ratio ** 2).mean(), excess.mean()
 
 
@@ -194,26 +211,57 @@ class FreeRunPool:
     and then stays fallen. Here the loss meets the model's own state at every age, fallen ones
     included, and the body and range terms pull it back from there.
 
-    frames: each training recording's model inputs (T_r, 66 + F) float32, normalised."""
+    With `hear_other` P (`--free-run-hear`), a restarted dancer goes on, with probability P, to
+    something other than its own music, each alike likely: another training recording's song (its
+    speed is then scored against that recording's dancer), or one of `sounds` (silence, noise), with
+    no recorded dance to it, so only its body and place are scored. Why: a pool that only ever
+    hears the training songs keeps the bare model up on music, yet in silence it still fell within
+    seconds in 6 of 9 ten-minute runs (models/default.md): silence and noise are inputs it never
+    heard in a free run.
+
+    frames: each training recording's model inputs (T_r, 66 + F) float32, normalised. sounds:
+    (T_s, F) normalised feature tracks with no dance to them (looped)."""
 
     RESTART_P = 0.02
 
-    def __init__(self, frames: list[np.ndarray], rows: int, max_minutes: float, device=None):
+    def __init__(self, frames: list[np.ndarray], rows: int, max_minutes: float, device=None,
+                 sounds: list[np.ndarray] = (), hear_other: float = 0.0):
         self.seqs = [torch.as_tensor(f, device=device) for f in frames]
+        self.sounds = [torch.as_tensor(s, device=device) for s in sounds]
+        self.hear_other = hear_other
         self.rows, self.max_frames = rows, int(max_minutes * 60 * FPS)
-        self.rec = torch.zeros(rows, dtype=torch.long)
+        self.rec = torch.zeros(rows, dtype=torch.long)  # the recording whose song (and dance) it hears
+        self.sound = torch.full((rows,), -1)  # -1: that song; k: sounds[k] instead (no dance to it)
         self.pos = torch.zeros(rows, dtype=torch.long)  # the next frame each dancer hears
         self.age = torch.full((rows,), self.max_frames)  # frames danced alone; at the maximum: restart
         self.state, self.pose, self.bones = None, None, None
 
     def _inputs(self, n: int) -> torch.Tensor:
-        """(rows, n, 66 + F): each dancer's recording from its position on, looped."""
-        return torch.stack([s[(p + torch.arange(n)) % len(s)] for s, p in
-                            zip((self.seqs[int(r)] for r in self.rec), self.pos)])
+        """(rows, n, 66 + F): each dancer's recording from its position on, looped, with a sound's
+        features in place of the song's where it hears one."""
+        ahead = torch.arange(n)
+        x = torch.stack([self.seqs[int(r)][(p + ahead) % len(self.seqs[int(r)])] for r, p in zip(self.rec, self.pos)])
+        for row in torch.nonzero(self.sound >= 0)[:, 0]:
+            track = self.sounds[int(self.sound[row])]
+            x[row, :, POSE_DIM:] = track[(self.pos[row] + ahead) % len(track)]
+        return x
+
+    def _hear_other(self, idx: torch.Tensor) -> None:
+        """Each restarted dancer in idx, with probability hear_other: another recording's song from a
+        random frame of it, or one of the sounds."""
+        choices = (len(self.seqs) > 1) + len(self.sounds)
+        for row in idx[torch.rand(len(idx)) < self.hear_other] if choices else ():
+            pick = int(torch.randint(choices, ()))
+            if pick < len(self.sounds):
+                self.sound[row] = pick
+                continue
+            others = [r for r in range(len(self.seqs)) if r != int(self.rec[row])]
+            self.rec[row] = others[int(torch.randint(len(others), ()))]
+            self.pos[row] = int(torch.randint(len(self.seqs[int(self.rec[row])]), ()))
 
     def _restart(self, model: MDRNN, which: torch.Tensor) -> None:
         """Put the dancers flagged in `which` (rows,) bool back at a random true moment, their
-        state warmed up on WARMUP_FRAMES true frames before it."""
+        state warmed up on WARMUP_FRAMES true frames before it; then some go on to other music."""
         idx = torch.nonzero(which)[:, 0]
         self.rec[idx] = torch.randint(len(self.seqs), (len(idx),))
         self.pos[idx] = torch.stack([torch.randint(WARMUP_FRAMES, len(self.seqs[int(r)]), ()) for r in self.rec[idx]])
@@ -228,6 +276,8 @@ class FreeRunPool:
             h[idx], c[idx] = h1, c1
         self.pose[idx], self.bones[idx] = true, true
         self.age[idx] = 0
+        self.sound[idx] = -1
+        self._hear_other(idx)
 
     def terms(self, model: MDRNN, score: FreeRunScore, frames: int, lead: int,
               chunk: int = CHUNK_FRAMES) -> tuple[torch.Tensor, torch.Tensor]:
@@ -243,4 +293,19 @@ class FreeRunPool:
         self.pose = pose.detach()
         self.pos += lead + frames
         self.age += lead + frames
-        return score(anchor, drawn, x[:, lead:lead + frames + 1, :POSE_DIM])
+        return score(anchor, drawn, x[:, lead:lead + frames + 1, :POSE_DIM], (self.sound < 0).to(anchor.device))
+
+
+def pool_sounds(feature_norm: list[dict], names, seconds: float = NOISE_SECONDS) -> list[np.ndarray]:
+    """The sounds a pool dancer may hear instead of music, normalised for the model: silence
+    (1, F) and white noise (seconds * FPS, F), the noise drawn with TRAIN_NOISE_SEED, not the
+    seed of `dancer evaluate`'s noise condition. names: the model's feature names."""
+    from engine.features import VALID_FROM_J, extract
+    from engine.music import make_stimulus
+    from engine.normalise import apply_feature_norm
+
+    silence = np.zeros((1, len(names)))  # what engine.features.extract gives for zeros
+    warm_s = VALID_FROM_J / FPS + 1.0  # the rows before VALID_FROM_J cover silence too: dropped
+    noise = extract(make_stimulus("noise", seconds + warm_s, seed=TRAIN_NOISE_SEED), SAMPLE_RATE, names=names)
+    noise = noise[VALID_FROM_J:VALID_FROM_J + int(seconds * FPS)]
+    return [apply_feature_norm(f, feature_norm).astype(np.float32) for f in (silence, noise)]

@@ -12,13 +12,14 @@ import re
 import shlex
 from pathlib import Path
 
+from export.free_run_stages import FINAL_NAME
 from export.onnx import head_name
 
 HEAD_WORDS = {"velocity": "mean relative to constant-velocity extrapolation (the first layer's last 66 "
                            "state units are a delay line holding the previous pose)",
               "residual": "mean relative to the input pose", "absolute": "absolute mean"}
 # train.py arguments that are not worth repeating on the reproduce line
-_SKIP_ARGS = {"data", "out", "resume", "device", "threads"}
+_SKIP_ARGS = {"data", "out", "resume", "device", "threads", "stage", "stage_count", "stage_of"}
 
 
 def _synth_command(dataset_id: str) -> str:
@@ -64,10 +65,12 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
     cfg = checkpoint["config"]
     dataset = checkpoint.get("dataset") or {}
     splits = dataset.get("splits") or {}
+    args = dict(checkpoint.get("args") or {})
     run_dir = Path(checkpoint_path).parent if checkpoint_path else None
+    if run_dir is not None and args.get("stage") and (run_dir / "stages" / str(args["stage"])).is_dir():
+        run_dir = run_dir / "stages" / str(args["stage"])  # RUN/final.pt: its curves are the last stage's
     rows = _metrics_rows(run_dir) if run_dir else []
     parity = report["parity"]
-    args = dict(checkpoint.get("args") or {})
     data_dir = "data/synth" if str(dataset.get("id", "")).startswith("synth") else "DATASET_DIR"
     run_name = f"runs/{out.stem}"
 
@@ -116,28 +119,39 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
                       "(export/closed_loop.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
                       "the fraction of frames within the engine's divergence margin and its speed over the "
                       "recording's."]
-    train_line = _train_command(args, data_dir, run_name)
-    lines += [
+    lines += _reproduce_lines(args, dataset, data_dir, run_name, out, "int8" in parity)
+    return "\n".join(lines)
+
+
+
+def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, out: Path, int8: bool) -> list[str]:
+    """The card's Reproduce section: the data, the train command(s) and the export."""
+    # a free-run stage (export/free_run_stages.py) reproduces as the one command that ran it
+    origin = dict(args.get("stage_of") or args)
+    train_line = _train_command(origin, data_dir, run_name)
+    checkpoint_name = "best.pt" if not args.get("stage") else \
+        FINAL_NAME if args["stage"] == args.get("stage_count") else f"stages/{args['stage']}/best.pt"
+    return [
         "",
         "## Reproduce",
         "",
         "```",
         _synth_command(str(dataset.get("id", ""))) if data_dir == "data/synth" else "# your dataset folder",
         # a fine-tune: its starting point is another run's, which this checkpoint does not describe
-        *([f"# fine-tuned from {args['init']}: train that first (the notes below give the whole chain)"]
-          if args.get("init") else []),
+        *([f"# fine-tuned from {origin['init']}: train that first (the notes below give the whole chain)"]
+          if origin.get("init") else []),
         train_line,
         # a resumed run's checkpoint holds the last invocation's options, which the first one shared
-        *([train_line + " --resume"] if args.get("resume") else []),
-        f"dancer export {run_name}/best.pt --out {out.as_posix()}" + (" --int8" if "int8" in parity else ""),
+        *([train_line + " --resume"] if origin.get("resume") else []),
+        *([f"# the model is its free-run stage {args['stage']}'s best (export/free_run_stages.py)"]
+          if args.get("stage") else []),
+        f"dancer export {run_name}/{checkpoint_name} --out {out.as_posix()}" + (" --int8" if int8 else ""),
         "```",
         "",
         "Training on CPU is deterministic for a seed at one thread; with more threads the numbers differ in the "
         "last digits.",
         "",
     ]
-    return "\n".join(lines)
-
 
 def write_model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_parameters: int,
                      notes: str | None = None) -> Path:

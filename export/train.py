@@ -9,7 +9,9 @@ their checks and main(); the run itself is export/train_loop.py.
 
 Writes RUN_DIR/best.pt (lowest validation NLL), last.pt (end of the latest epoch; --resume continues
 from it), metrics.csv (epoch, train_nll, val_nll, val_nll_shuffled_audio, val_gen_hand_flux_r, seconds)
-and learning_curve.png (export/checkpoint.py, export/train_metrics.py). NLL is nats per frame
+and learning_curve.png (export/checkpoint.py, export/train_metrics.py); with the free-run stages
+(the residual head's default) also RUN_DIR/stages/K/ (each a run folder like RUN_DIR) and
+RUN_DIR/final.pt, the last stage's best: the model to export. NLL is nats per frame
 (summed over the 66 pose coordinates, normalised units).
 
 `val_nll_shuffled_audio` scores the validation recordings with another validation recording's
@@ -42,9 +44,17 @@ dancer's over the same music, and how far its body measures and coordinates leav
 ranges. The gradient runs back through the drawn poses (the reparameterised mixture draw) and the
 recurrent state. With --free-run-minutes M (default 10) the free runs carry on across updates, each
 of a batch's worth of dancers through a training recording, for up to M minutes of its own dancing;
-with 0 each starts from a true moment of its window. Only in one process (not under torchrun).
-Fine-tuning the previous default with it made the shipped model's bare 10-minute runs stable
-(models/default.md, "A bare model that keeps dancing").
+with 0 each starts from a true moment of its window. --free-run-hear P (default 0.375) sends that
+fraction of the restarted dancers on to another training song, silence or white noise (only
+their body and place are scored where no dancer danced to what they hear). Only in one process
+(not under torchrun). Fine-tuning the previous default with it made the shipped model's bare
+10-minute runs stable (models/default.md, "A bare model that keeps dancing").
+
+--free-run-stages N (export/free_run_stages.py; default all 4 for the residual head, none with
+--head velocity, with --free-run or under torchrun): once the run ends, it is fine-tuned with the
+free-run loss in stages that reach ever further into the model's own dance (8.7 s, 35 s, carried
+on for minutes, then hearing other sounds too), into OUT/stages/1..N; OUT/final.pt is the last
+stage's best, the model to export. --max-minutes then bounds the whole command.
 
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on
 CUDA); --batch-size stays the *global* batch, split evenly over ranks, so a run gives the same
@@ -78,7 +88,8 @@ import torch
 from engine.errors import UsageError
 from export.autocondition import parse_auto_condition
 from export.model import PRESETS
-from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, WARMUP_FRAMES
+from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, HEAR_OTHER, WARMUP_FRAMES
+from export.free_run_stages import FINAL_NAME, STAGES
 from export.recovery import RECOVERY_FRACTION
 from export.train_loop import train
 
@@ -98,7 +109,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "flux_high, or with --init/--resume the checkpoint's; the beat: add beat_sin,"
                              "beat_cos); written into the model's metadata")
     parser.add_argument("--out", required=True, help="run folder for checkpoints, metrics and plots")
-    parser.add_argument("--epochs", type=int, default=30, help="most epochs to run (default 30)")
+    parser.add_argument("--epochs", type=int, default=30,
+                        help="most epochs to run (default 30; 0 with --init: only the free-run stages, on that model)")
     parser.add_argument("--patience", type=int, default=10,
                         help="stop after this many epochs without a better validation NLL (the paper's 10)")
     parser.add_argument("--batch-size", type=int, default=8, help="global batch of sequences (default 8)")
@@ -179,14 +191,26 @@ def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the free runs carry on across updates, each dancer through its training recording "
                              "(looped) for up to M minutes of its own dancing before it restarts at a true moment "
                              "(default 10; 0: each update starts from a true moment of its window)")
+    parser.add_argument("--free-run-stages", type=int, default=None, metavar="N",
+                        help="after the run, fine-tune it with the free-run loss in N stages that reach ever further "
+                             "into the model's own dance, into OUT/stages/1..N, the last one's best written to "
+                             f"OUT/{FINAL_NAME}, the model to export (export/free_run_stages.py; default: all "
+                             f"{len(STAGES)} for the residual head, none with --head velocity, with --free-run or "
+                             "under torchrun; 0: none)")
+    parser.add_argument("--free-run-hear", type=float, default=HEAR_OTHER, metavar="P",
+                        help="with --free-run-minutes: the fraction of restarted pool dancers that go on to another "
+                             "training song, silence or white noise instead of their own music, so the bare model "
+                             f"also stays up on what it was not danced to (default {HEAR_OTHER:g})")
 
 
 def _check_args(args: argparse.Namespace) -> None:
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
-    for name in ("epochs", "batch_size", "seq_len", "stride", "threads"):
+    for name in ("batch_size", "seq_len", "stride", "threads"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1")
+    if args.epochs < 0 or (args.epochs == 0 and (args.init is None or args.free_run_stages == 0)):
+        raise UsageError("--epochs must be at least 1 (0 only with --init and the free-run stages: the stages alone)")
     if args.patience < 1:
         raise UsageError("--patience must be at least 1")
     if not (args.lr > 0 and math.isfinite(args.lr)):
@@ -201,6 +225,10 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--free-run-body must be a non-negative weight")
     if not (args.free_run_minutes >= 0 and math.isfinite(args.free_run_minutes)):
         raise UsageError("--free-run-minutes must be a non-negative number")
+    if args.free_run_stages is not None and not 0 <= args.free_run_stages <= len(STAGES):
+        raise UsageError(f"--free-run-stages must be 0 to {len(STAGES)}")
+    if not 0 <= args.free_run_hear <= 1:
+        raise UsageError("--free-run-hear must be a fraction from 0 to 1")
     longest = math.inf if args.free_run_minutes > 0 else args.seq_len - WARMUP_FRAMES - 1 - args.free_run_lead
     if args.free_run and not (args.free_run_lead >= 0 and BLOCK_FRAMES <= args.free_run_frames <= longest):
         raise UsageError(f"--free-run-frames must be at least {BLOCK_FRAMES}" if longest == math.inf else

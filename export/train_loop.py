@@ -23,16 +23,16 @@ import torch
 from torch import nn
 
 from engine import normalise
-from engine.contract import FEATURE_NAMES, MANIFEST_NAME, POSE_DIM
+from engine.contract import FEATURE_NAMES, FPS, MANIFEST_NAME, POSE_DIM
 from engine.errors import UsageError
-from export import closed_loop, distributed
+from export import closed_loop, distributed, free_run_stages
 from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
                                   parse_auto_condition)
 from export.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
-from export.free_run_loss import BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms
+from export.free_run_loss import BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms, pool_sounds
 from export.recovery import RECOVERY_FRACTION, add_recovery
 from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
 
@@ -122,13 +122,15 @@ def train(args, feature_names: list[str] | None) -> int:
     rank, world, device = distributed.setup(args.device)
     if args.batch_size % world:
         raise UsageError(f"--batch-size {args.batch_size} must divide evenly over {world} processes")
-    if world > 1 and args.free_run:  # its rollout steps the bare model, outside DDP's one forward
-        raise UsageError("--free-run runs in one process; start dancer train without torchrun")
+    if world > 1 and (args.free_run or args.free_run_stages):  # its rollout steps the bare model, outside DDP's forward
+        raise UsageError("--free-run and --free-run-stages run in one process; start dancer train without torchrun "
+                         "(under torchrun the stages are off by default: run them after with --init RUN/best.pt)")
     log = print if rank == 0 else (lambda *a, **k: None)
     make_deterministic(args.threads, args.seed)
 
     resume_ckpt = load_resume(out) if args.resume else None
     init_ckpt = load_init(args.init) if args.init is not None else None
+    asked_features = feature_names
     feature_names = features_for_run(feature_names, resume_ckpt if resume_ckpt is not None else init_ckpt)
     dataset = _load_dataset_once(args.data, feature_names, rank, world)
     if not dataset.split("val"):
@@ -147,10 +149,23 @@ def train(args, feature_names: list[str] | None) -> int:
     rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] <= progress.epoch] if args.resume else []
     facts = run_facts(args, dataset, windows.norms, feature_names)
     recipe = make_recipe(args, windows, len(run.loader), device, log, cfg, facts["body_range"])
-    status = epoch_loop(run, recipe, progress, rows, facts, t_start)
+    stages = free_run_stages.default_stages(args, cfg.velocity, world)
+    if args.epochs == 0 and not stages:
+        raise UsageError("--epochs 0 runs only the free-run stages, and this run has none (the velocity head, "
+                         "--free-run or torchrun): give --free-run-stages N")
+    budget_s = free_run_stages.run_minutes(args.max_minutes, stages) * 60.0
+    if stages:
+        log(f"then {stages} free-run stage(s), {sum(s['epochs'] for s in free_run_stages.STAGES[:stages])} epochs in all, "
+            f"into {out / 'stages'}, the last one's best written to {out / free_run_stages.FINAL_NAME} "
+            "(export/free_run_stages.py; --free-run-stages 0: none)"
+            + (f"; --max-minutes {args.max_minutes:g} covers them, {budget_s / 60:.1f} for this run" if args.max_minutes else ""))
+    status = epoch_loop(run, recipe, progress, rows, facts, t_start, budget_s)
     if world > 1:  # together: a rank that tore its group down while rank 0 still wrote files aborted
         torch.distributed.barrier()  # ("terminate called without an active exception", 1 run in 8)
         torch.distributed.destroy_process_group()
+    if status == 0 and stages:  # --epochs 0: the stages alone, on the --init model
+        return free_run_stages.run_stages(args, stages, lambda stage: train(stage, asked_features), log,
+                                          args.init if args.epochs == 0 else None)
     return status
 
 
@@ -322,23 +337,33 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
         score = FreeRunScore(span, windows.norms.pose_min, body_range["lo"], body_range["hi"], device)
         minutes = args.free_run_minutes
         log(f"free-run loss: weight {args.free_run:g} (body {args.free_run_body:g}), {args.free_run_frames} frames scored after {args.free_run_lead} "
-            "unscored, " + (f"carried on across updates for up to {minutes:g} min" if minutes > 0
-                            else "from a true moment of each window"))
+            "unscored, " + _free_run_source(minutes, args.free_run_lead + args.free_run_frames, args.free_run_hear))
         if minutes > 0:
+            sounds = pool_sounds(windows.norms.feature_norm, windows.dataset.feature_names)
             pool = FreeRunPool([windows.norms.frames(r.motion, r.features) for r in windows.dataset.split("train")],
-                               args.batch_size, minutes, device)
+                               args.batch_size, minutes, device, sounds, args.free_run_hear)
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
                   args.auto_condition_loss, cfg.velocity_dropout, recovery,
                   torch.as_tensor(span, dtype=torch.float32, device=device), args.free_run,
                   args.free_run_frames, args.free_run_lead, score, pool, args.free_run_body)
 
 
+def _free_run_source(minutes: float, frames_per_update: int, hear: float) -> str:
+    """Where the free runs start, in words, for the log."""
+    if minutes <= 0:
+        return "from a true moment of each window"
+    heard = f", {hear:g} of the restarts then hearing another song, silence or noise" if hear > 0 else ""
+    if minutes * 60 * FPS <= frames_per_update:
+        return "from a true moment of a training recording every update" + heard
+    return f"carried on across updates for up to {minutes:g} min" + heard
+
+
 # --- the loop ------------------------------------------------------------------------------------
 
-def epoch_loop(run: Run, recipe: Recipe, progress: Progress, rows: list[dict], facts: dict, t_start: float) -> int:
-    """Epochs until --epochs, --patience or --max-minutes ends the run; -> exit status."""
+def epoch_loop(run: Run, recipe: Recipe, progress: Progress, rows: list[dict], facts: dict, t_start: float,
+               budget_s: float = math.inf) -> int:
+    """Epochs until --epochs, --patience or budget_s seconds since t_start end the run; -> exit status."""
     args = run.args
-    budget_s = args.max_minutes * 60.0 if args.max_minutes is not None else math.inf
     status, out_of_time = 0, False
     while progress.epoch < args.epochs and progress.bad_epochs < args.patience and not out_of_time:
         t_epoch = time.monotonic()
@@ -349,7 +374,7 @@ def epoch_loop(run: Run, recipe: Recipe, progress: Progress, rows: list[dict], f
         status = end_epoch(run, progress, rows, facts, loss_sum / max(frame_sum, 1.0), t_epoch)
         if status:
             break
-    if run.is_main and status == 0:
+    if run.is_main and status == 0 and args.epochs > 0:
         why = ("time budget spent" if out_of_time else
                f"no improvement for {args.patience} epochs" if progress.bad_epochs >= args.patience else "epochs done")
         print(f"dancer train: {why} after epoch {progress.epoch}; best val NLL {progress.best_val:.3f}; best.pt is "

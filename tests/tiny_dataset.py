@@ -65,7 +65,7 @@ def write_tiny_dataset(out: Path, splits=("train",) * 4 + ("val",) * 2 + ("test"
 
 # the learning rate the tests' learning thresholds were set with (the recipe's defaults are for 30 epochs)
 FAST_TRAIN_ARGS = ["--preset", "small", "--seq-len", "20", "--stride", "5", "--batch-size", "8", "--seed", "3",
-                   "--lr", "2e-3", "--lr-decay", "1.0"]
+                   "--lr", "2e-3", "--lr-decay", "1.0", "--free-run-stages", "0"]
 
 
 def train_run(data, out, *extra) -> int:

@@ -15,8 +15,8 @@ from engine.contract import FPS, POSE_DIM  # noqa: E402
 from engine.plausibility import fit_body_range  # noqa: E402
 from engine.skeleton import INDEX, REST_POSE_M  # noqa: E402
 from engine.skeleton import joint_bone_lengths, project_to_bones  # noqa: E402
-from export.free_run_loss import (FreeRunPool, FreeRunScore, free_run, free_run_terms, lock_to_bones,  # noqa: E402
-                                  reparameterised_sample)
+from export.free_run_loss import (TRAIN_NOISE_SEED, FreeRunPool, FreeRunScore, free_run, free_run_terms,  # noqa: E402
+                                  lock_to_bones, pool_sounds, reparameterised_sample)
 from export.model import PRESETS, MDRNN  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402
 
@@ -134,7 +134,8 @@ def test_the_pools_dancers_carry_on_across_updates_and_restart_at_a_true_moment_
     monkeypatch.setattr(FreeRunPool, "RESTART_P", 0.0)
     captured = []
     real_score = score.__call__
-    monkeypatch.setattr(FreeRunScore, "__call__", lambda self, a, d, t: captured.append((a, d)) or real_score(a, d, t))
+    monkeypatch.setattr(FreeRunScore, "__call__",
+                        lambda self, a, d, t, timed=None: captured.append((a, d)) or real_score(a, d, t, timed))
     pool.terms(model, score, frames=30, lead=0)  # fresh: every dancer starts at a true moment
     start = pool.pos.clone() - 30
     assert torch.allclose(captured[0][0], torch.as_tensor(frames[0][start.numpy(), :POSE_DIM]))
@@ -145,6 +146,114 @@ def test_the_pools_dancers_carry_on_across_updates_and_restart_at_a_true_moment_
     start = (pool.pos.clone() - 30) % 200
     assert pool.age.eq(30).all()
     assert torch.allclose(captured[3][0], torch.as_tensor(frames[0][start.numpy(), :POSE_DIM]))
+
+
+def test_the_bounce_is_scored_apart_from_the_joints_speeds():
+    """A root that bobs three times as deep barely changes the all-joint mean speed, but the bounce
+    part (root height over the feet, as export.measures.root_bounce measures it) sees it."""
+    from export.measures import root_bounce
+
+    dance = _dance()
+    t = np.arange(T) / FPS
+    deep = dance.copy()
+    for depth, pose in ((0.02, dance), (0.06, deep)):
+        pose[:, 3 * INDEX["root"] + 2] += depth * np.sin(2 * np.pi * 2.0 * t)
+    score, lo, hi = _score_for(np.concatenate([dance, deep]))
+    s0, s1 = (score.speeds(score.metres(_units(m, lo, hi))) for m in (dance, deep))
+    assert torch.allclose(s0[..., :2], s1[..., :2])  # hands and feet: the same
+    assert float((s1[..., 2] / s0[..., 2]).max()) < 1.1  # every joint: hardly moved
+    assert torch.allclose(s1[..., 3] / s0[..., 3], torch.tensor(3.0), rtol=0.05)  # the bounce: three times
+    per_second = root_bounce(deep.reshape(T, 22, 3))[:FPS * 3].reshape(3, FPS).mean(1)
+    assert np.allclose(s1[0, :, 3].numpy(), per_second, rtol=0.1)  # the evaluation's measure, per second
+    speed, _ = score(*(lambda u: (u[:, 0], u[:, 1:]))(_units(deep, lo, hi)), _units(dance, lo, hi))
+    assert float(speed) > 0.05
+
+
+def test_only_rows_danced_to_what_they_heard_have_a_speed_to_keep():
+    dance = _dance()
+    score, lo, hi = _score_for(dance)
+    true = _units(dance, lo, hi).repeat(2, 1, 1)
+    fast = true.clone()
+    fast[1] = _units(_dance(amplitude_m=0.6), lo, hi)[0]  # row 1 three times as fast
+    speed, body = score(fast[:, 0], fast[:, 1:], true, torch.tensor([True, False]))
+    assert float(speed) == pytest.approx(0.0, abs=1e-10)
+    assert float(body) > 0.01  # the untimed row's wide swings still leave the body range: its body counts
+    assert float(score(fast[:, 0], fast[:, 1:], true)[0]) > 0.05  # timed, the same row counts
+    none, _ = score(fast[:, 0], fast[:, 1:], true, torch.tensor([False, False]))
+    assert float(none) == 0.0
+
+
+def _two_recordings(frames: int = 200):
+    """Two recordings told apart by their poses (the second 0.3 m to the side) and their features
+    (0 and 1), normalised on both: -> (frames list, lo, hi)."""
+    a, b = _dance(seconds_frames=frames), _dance(seconds_frames=frames, seed=1)
+    b[:, 0::3] += 0.3
+    both = np.concatenate([a, b])
+    lo, hi = both.min(0) - 0.5, both.max(0) + 0.5
+    return [np.concatenate([normalise.pose_to_unit(m, lo, hi), np.full((frames, 3), k, np.float32)], axis=1)
+            for k, m in enumerate((a, b))], lo, hi
+
+
+def test_pool_dancers_sent_to_another_song_start_from_their_own_dancer_and_hear_the_other():
+    frames, lo, hi = _two_recordings()
+    torch.manual_seed(0)
+    model = MDRNN(PRESETS["small"])
+    pool = FreeRunPool(frames, rows=6, max_minutes=1.0, hear_other=1.0)  # no sounds: only the other song
+    pool._restart(model, torch.ones(6, dtype=torch.bool))
+    x = pool._inputs(5)
+    for row in range(6):
+        heard = int(pool.rec[row])
+        assert x[row, :, POSE_DIM:].eq(heard).all()  # the other recording's features, and its poses as the truth
+        assert torch.equal(x[row, 0, :POSE_DIM], torch.as_tensor(frames[heard][int(pool.pos[row]), :POSE_DIM]))
+        starts = [np.abs(f[:, :POSE_DIM] - pool.pose[row].numpy()).sum(1).min() for f in frames]
+        assert starts[1 - heard] < 1e-6 < starts[heard]  # started at a true moment of the other dancer
+    stay = FreeRunPool(frames, rows=6, max_minutes=1.0, hear_other=0.0)
+    stay._restart(model, torch.ones(6, dtype=torch.bool))
+    for row in range(6):
+        assert np.abs(frames[int(stay.rec[row])][:, :POSE_DIM] - stay.pose[row].numpy()).sum(1).min() < 1e-6
+
+
+def test_pool_dancers_hearing_silence_or_noise_hear_it_and_are_scored_on_their_body_only(monkeypatch):
+    frames, lo, hi = _two_recordings()
+    score = FreeRunScore(normalise.pose_span(lo, hi), lo, *(np.array([-9.0] * 5 + [-1.0]), np.array([9.0] * 6)))
+    sounds = [np.full((1, 3), -7.0, np.float32), np.arange(90, dtype=np.float32)[:, None].repeat(3, 1)]
+    torch.manual_seed(1)
+    model = MDRNN(PRESETS["small"])
+    pool = FreeRunPool(frames[:1], rows=8, max_minutes=1.0, sounds=sounds, hear_other=1.0)  # one song: sounds only
+    monkeypatch.setattr(FreeRunPool, "RESTART_P", 0.0)
+    timed = []
+    real_score = score.__call__
+    monkeypatch.setattr(FreeRunScore, "__call__", lambda self, a, d, t, m=None: timed.append(m) or real_score(a, d, t, m))
+    speed, _ = pool.terms(model, score, frames=30, lead=0)
+    assert float(speed) == 0.0 and not timed[0].any()  # silence and noise: no recorded dance, no speed
+    assert set(pool.sound.tolist()) == {0, 1}
+    x = pool._inputs(100)
+    for row in range(8):
+        k = int(pool.sound[row])
+        want = sounds[k][(int(pool.pos[row]) + np.arange(100)) % len(sounds[k])]
+        assert np.array_equal(x[row, :, POSE_DIM:].numpy(), want)  # the sound, looped, in place of the song
+    pool.hear_other = 0.0
+    pool.age[:] = pool.max_frames  # all restart, now on their own music
+    pool.terms(model, score, frames=30, lead=0)
+    assert timed[1].all() and pool.sound.eq(-1).all()
+
+
+def test_the_pools_sounds_are_silence_and_a_white_noise_other_than_the_evaluations():
+    from engine.features import VALID_FROM_J, extract
+    from engine.music import make_stimulus
+    from engine.normalise import apply_feature_norm, fit_feature_norm
+
+    names = ("pulse_clarity", "flux_low", "flux_high")
+    rng = np.random.default_rng(0)
+    norm = fit_feature_norm(np.abs(rng.standard_normal((500, 3))) + [0.0, 1.0, 2.0], names)
+    silence, noise = pool_sounds(norm, names, seconds=4.0)
+    assert np.array_equal(silence, apply_feature_norm(np.zeros((1, 3)), norm).astype(np.float32))
+    assert noise.shape == (4 * FPS, 3) and np.isfinite(noise).all()
+    assert TRAIN_NOISE_SEED != 0
+    evaluated = extract(make_stimulus("noise", 4.0 + VALID_FROM_J / FPS + 1.0), 44_100, names=names)
+    evaluated = apply_feature_norm(evaluated[VALID_FROM_J:VALID_FROM_J + 4 * FPS], norm)
+    assert not np.allclose(noise, evaluated)  # another draw of white noise
+    assert (np.abs(noise - silence)[:, 1:].min(0) > 1.0).all()  # both fluxes of every row: a sound, not silence
 
 
 def test_a_few_updates_on_the_speed_term_bring_a_too_fast_free_run_towards_the_dancers_speed():
@@ -170,7 +279,7 @@ def test_the_option_trains_and_rejects_bad_values(tmp_path, capsys):
     assert train_run(data, tmp_path / "run", "--epochs", "1", "--seq-len", "80", "--free-run", "5",
                      "--free-run-frames", "30", "--free-run-lead", "10") == 0
     assert ("free-run loss: weight 5 (body 30), 30 frames scored after 10 unscored, carried on across updates for "
-            "up to 10 min") in capsys.readouterr().out
+            "up to 10 min, 0.375 of the restarts then hearing another song, silence or noise") in capsys.readouterr().out
     ckpt = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
     assert ckpt["args"]["free_run"] == 5.0
     assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "-1") == 2
@@ -182,3 +291,5 @@ def test_the_option_trains_and_rejects_bad_values(tmp_path, capsys):
     assert "--free-run-frames must be at least 30" in capsys.readouterr().err
     assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-minutes", "-1") == 2
     assert "--free-run-minutes must be a non-negative number" in capsys.readouterr().err
+    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-hear", "1.5") == 2
+    assert "--free-run-hear must be a fraction from 0 to 1" in capsys.readouterr().err
