@@ -2,20 +2,21 @@
 the model is fine-tuned with the free-run loss (export/free_run_loss.py) in stages that reach ever
 further into its own dance, each starting from the last one's best checkpoint:
 
-1. two epochs of free runs 8.7 s long from a true moment (140 frames unscored, 120 scored);
-2. one epoch of free runs 35 s long from a true moment (900 unscored, 150 scored);
-3. two epochs carried on across updates for up to 10 minutes (the pool, `--free-run-minutes 10`);
+1. two epochs of free runs 8.7 s long from a true moment of each 10 s training window (140 frames
+   unscored, 120 scored);
+2. two epochs of free runs 35 s long from 40 s windows (900 unscored, 150 scored);
+3. two epochs of free runs carried on across updates for up to 10 minutes (the pool,
+   `--free-run-minutes 10`);
 4. one more, with 3 in 8 of the restarted dancers sent on to another training song, silence or
    white noise (`--free-run-hear`); a second epoch there slowed the dance to 0.75-0.81x the
-   dancers' speed (e37, e38), and its validation NLL would choose it.
+   dancers' speed (e37, e38), though its validation NLL would choose it.
 
 Why stages: a model trained on one horizon falls just past it (measured on the six-dancer set,
 models/default.md: from 10 s free runs the bare model fell at ~40 s, from 40 s ones at ~2.5 min;
 the pool alone, straight from the teacher-forced model, kept it up at half the dancers' speed);
-the pool that hears only the training songs left it falling in silence. Stages 1 and 2 are the
-measured e33 and e34 with their free runs drawn from the pool's recordings (restarted every
-update) rather than from the training window, so they need no 40 s windows and run on recordings
-of any length.
+the pool that hears only the training songs left it falling in silence. These are the settings
+of the chain that made the shipped model (e33, e34, e35, e38), which ran before the bounce was a
+part of the speed term in its first three stages.
 
 Layout: the teacher-forced run is RUN/ as always (best.pt: its lowest validation NLL); stage k is
 the run folder RUN/stages/k; RUN/final.pt is the last stage's best.pt, the model to export. Each
@@ -35,7 +36,7 @@ from engine.contract import FPS
 from export.free_run_loss import HEAR_OTHER
 
 FINAL_NAME = "final.pt"
-TEACHER_SHARE = 0.55  # of --max-minutes: the measured chain ran 80 minutes teacher-forced, 64 in the stages
+TEACHER_SHARE = 0.58  # of --max-minutes: the shipped model's chain ran 80 minutes teacher-forced, 57 in the stages
 STAGE_WEIGHT = 100.0  # --free-run of every stage
 STAGE_STRIDE = 60  # frames between training windows in the stages (the teacher-forced run's default: 30)
 
@@ -45,18 +46,21 @@ def _restarting(lead: int, frames: int) -> float:
     return (lead + frames) / (60 * FPS)
 
 
-# Each stage's options. Stage 2 runs one epoch: e34 ran two on 40 s windows (11 a recording at
-# stride 60), about as many updates as one on the 10 s windows (26 a recording) of the other stages;
-# stage 4 one (its second slowed the dance).
+# Each stage's options: e33, e34, e35 and e38 of models/default.md, the chain that made the shipped
+# model. Stages 1 and 2 draw their free runs from the training windows (--free-run-minutes 0),
+# stage 2 from windows of 40 s; where a training recording is too short for a stage's windows the
+# stage keeps the run's --seq-len and draws its free runs from the pool instead, restarted at a true
+# moment every update (`_restarting`). Tried as the only form (e39): the dance slowed to 0.66x in
+# its last stage.
 STAGES: tuple[dict, ...] = (
-    {"free_run_lead": 140, "free_run_frames": 120, "free_run_minutes": _restarting(140, 120), "free_run_hear": 0.0,
+    {"seq_len": 300, "free_run_minutes": 0.0, "free_run_lead": 140, "free_run_frames": 120, "free_run_hear": 0.0,
      "lr": 2e-4, "epochs": 2},
-    {"free_run_lead": 900, "free_run_frames": 150, "free_run_minutes": _restarting(900, 150), "free_run_hear": 0.0,
+    {"seq_len": 1200, "free_run_minutes": 0.0, "free_run_lead": 900, "free_run_frames": 150, "free_run_hear": 0.0,
+     "lr": 1e-4, "epochs": 2},
+    {"seq_len": 300, "free_run_minutes": 10.0, "free_run_lead": 60, "free_run_frames": 150, "free_run_hear": 0.0,
+     "lr": 1e-4, "epochs": 2},
+    {"seq_len": 300, "free_run_minutes": 10.0, "free_run_lead": 60, "free_run_frames": 150, "free_run_hear": HEAR_OTHER,
      "lr": 1e-4, "epochs": 1},
-    {"free_run_lead": 60, "free_run_frames": 150, "free_run_minutes": 10.0, "free_run_hear": 0.0, "lr": 1e-4,
-     "epochs": 2},
-    {"free_run_lead": 60, "free_run_frames": 150, "free_run_minutes": 10.0, "free_run_hear": HEAR_OTHER, "lr": 1e-4,
-     "epochs": 1},
 )
 
 
@@ -88,11 +92,16 @@ def stage_minutes(max_minutes: float | None, k: int, n: int, alone: bool = False
     return max_minutes * (1.0 if alone else 1.0 - TEACHER_SHARE) * epochs[k - 1] / sum(epochs)
 
 
-def stage_args(args: argparse.Namespace, k: int, n: int, init: Path) -> argparse.Namespace:
-    """The options of stage k of n (1-based), fine-tuning `init`, for the run started with `args`."""
+def stage_args(args: argparse.Namespace, k: int, n: int, init: Path, shortest_frames: int) -> argparse.Namespace:
+    """The options of stage k of n (1-based), fine-tuning `init`, for the run started with `args`;
+    shortest_frames: the shortest training recording's length."""
     out = copy.copy(args)
     for key, value in STAGES[k - 1].items():
         setattr(out, key, value)
+    if out.seq_len >= shortest_frames:  # a recording too short for the stage's windows
+        out.seq_len = args.seq_len
+        if out.free_run_minutes == 0:
+            out.free_run_minutes = _restarting(out.free_run_lead, out.free_run_frames)
     out.free_run, out.stride = STAGE_WEIGHT, STAGE_STRIDE
     out.init, out.init_norms, out.resume = str(init), "checkpoint", False
     out.max_minutes = stage_minutes(args.max_minutes, k, n, alone=args.epochs == 0)
@@ -103,15 +112,17 @@ def stage_args(args: argparse.Namespace, k: int, n: int, init: Path) -> argparse
     return out
 
 
-def run_stages(args: argparse.Namespace, n: int, train_one, log, start: Path | None = None) -> int:
+def run_stages(args: argparse.Namespace, n: int, train_one, log, shortest_frames: int,
+               start: Path | None = None) -> int:
     """Stages 1..n after the teacher-forced run in args.out; train_one(stage_args) -> exit status.
-    start: what stage 1 fine-tunes (default RUN/best.pt, the run's; any --init checkpoint or model).
+    shortest_frames: the shortest training recording's length (stage_args). start: what stage 1
+    fine-tunes (default RUN/best.pt, the run's; any --init checkpoint or model).
     -> the first non-zero status, else 0 with RUN/final.pt written."""
     run = Path(args.out)
     init = Path(start) if start is not None else run / "best.pt"
     for k in range(1, n + 1):
         log(f"dancer train: free-run stage {k} of {n} into {run / 'stages' / str(k)} (from {init})")
-        status = train_one(stage_args(args, k, n, init))
+        status = train_one(stage_args(args, k, n, init, shortest_frames))
         if status:
             return status
         init = run / "stages" / str(k) / "best.pt"

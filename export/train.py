@@ -52,8 +52,9 @@ their body and place are scored where no dancer danced to what they hear). Only 
 
 --free-run-stages N (export/free_run_stages.py; default all 4 for the residual head, none with
 --head velocity, with --free-run or under torchrun): once the run ends, it is fine-tuned with the
-free-run loss in stages that reach ever further into the model's own dance (8.7 s, 35 s, carried
-on for minutes, then hearing other sounds too), into OUT/stages/1..N; OUT/final.pt is the last
+free-run loss in stages that reach ever further into the model's own dance (8.7 s from 10 s
+windows, 35 s from 40 s windows, carried on for minutes, then hearing other sounds too; the chain
+that made the shipped model), into OUT/stages/1..N; OUT/final.pt is the last
 stage's best, the model to export. --max-minutes then bounds the whole command.
 
 Under torchrun (WORLD_SIZE > 1) the same loop runs DistributedDataParallel (gloo on CPU, nccl on

@@ -164,7 +164,8 @@ def train(args, feature_names: list[str] | None) -> int:
         torch.distributed.barrier()  # ("terminate called without an active exception", 1 run in 8)
         torch.distributed.destroy_process_group()
     if status == 0 and stages:  # --epochs 0: the stages alone, on the --init model
-        return free_run_stages.run_stages(args, stages, lambda stage: train(stage, asked_features), log,
+        shortest = min(r.n_frames for r in dataset.split("train"))
+        return free_run_stages.run_stages(args, stages, lambda stage: train(stage, asked_features), log, shortest,
                                           args.init if args.epochs == 0 else None)
     return status
 

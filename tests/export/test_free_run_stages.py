@@ -24,13 +24,16 @@ def test_the_stages_run_in_turn_each_from_the_last_and_final_is_the_last(tmp_pat
     run = tmp_path / "run"
     assert train_run(data, run, "--epochs", "1", "--free-run-stages", "2") == 0
     log = capsys.readouterr().out
-    assert "then 2 free-run stage(s), 3 epochs in all" in log and f"{run / FINAL_NAME} is the model to export" in log
+    assert "then 2 free-run stage(s), 4 epochs in all" in log and f"{run / FINAL_NAME} is the model to export" in log
     first, second = (torch.load(run / "stages" / k / "best.pt", weights_only=False) for k in ("1", "2"))
     for k, ckpt, init in ((1, first, run / "best.pt"), (2, second, run / "stages" / "1" / "best.pt")):
         a = ckpt["args"]
         assert a["init"] == str(init) and a["stage"] == k and a["stage_count"] == 2
         assert a["free_run"] == 100.0 and a["stride"] == 60 and a["free_run_stages"] == 0
-        assert {key: a[key] for key in STAGES[k - 1]} == STAGES[k - 1]
+        kept = {key: v for key, v in STAGES[k - 1].items() if key not in ("seq_len", "free_run_minutes")}
+        assert {key: a[key] for key in kept} == kept
+        assert a["seq_len"] == 20  # 120-frame recordings: too short for the stage's windows, the run's kept
+        assert a["free_run_minutes"] > 0  # and the free runs drawn from the pool
         assert a["stage_of"]["free_run_stages"] == 2 and a["stage_of"]["stride"] == 5  # the command that ran it
     assert (run / FINAL_NAME).read_bytes() == (run / "stages" / "2" / "best.pt").read_bytes()
     main, one = _weights(run / "best.pt"), _weights(run / "stages" / "1" / "best.pt")
@@ -86,4 +89,16 @@ def test_max_minutes_bounds_the_whole_command_the_stages_sharing_by_epochs(tmp_p
     assert run_minutes(60.0, 0) == 60.0  # no stages: the run has it all
     assert run_minutes(None, n) == float("inf") and stage_minutes(None, 1, n) is None
     args = argparse.Namespace(out=str(tmp_path), max_minutes=60.0, free_run_stages=None, free_run=0.0, epochs=30)
-    assert stage_args(args, 2, n, tmp_path / "best.pt").max_minutes == pytest.approx(shares[1])
+    assert stage_args(args, 2, n, tmp_path / "best.pt", 1800).max_minutes == pytest.approx(shares[1])
+
+
+def test_long_recordings_get_the_stages_windows_short_ones_the_pool(tmp_path):
+    args = argparse.Namespace(out=str(tmp_path), max_minutes=None, free_run_stages=None, free_run=0.0, epochs=30,
+                              seq_len=300)
+    long = stage_args(args, 2, len(STAGES), tmp_path / "best.pt", 1800)  # 60 s recordings: 40 s windows fit
+    assert long.seq_len == 1200 and long.free_run_minutes == 0 and long.free_run_lead == 900
+    short = stage_args(args, 2, len(STAGES), tmp_path / "best.pt", 900)  # 30 s: they do not
+    assert short.seq_len == 300 and short.free_run_minutes * 60 * 30 == pytest.approx(900 + 150)
+    pool = stage_args(args, 3, len(STAGES), tmp_path / "best.pt", 1800)
+    assert pool.free_run_minutes == 10.0 and pool.free_run_hear == 0.0
+    assert stage_args(args, 4, len(STAGES), tmp_path / "best.pt", 1800).free_run_hear > 0
