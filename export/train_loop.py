@@ -124,7 +124,7 @@ def train(args, feature_names: list[str] | None) -> int:
         raise UsageError(f"--batch-size {args.batch_size} must divide evenly over {world} processes")
     if world > 1 and (args.free_run or args.free_run_stages):  # its rollout steps the bare model, outside DDP's forward
         raise UsageError("--free-run and --free-run-stages run in one process; start dancer train without torchrun "
-                         "(under torchrun the stages are off by default: run them after with --init RUN/best.pt)")
+                         "(under torchrun the stages are off by default: run them after with --init RUN/best.pt --epochs 0)")
     log = print if rank == 0 else (lambda *a, **k: None)
     make_deterministic(args.threads, args.seed)
 
