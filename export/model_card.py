@@ -123,7 +123,6 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
     return "\n".join(lines)
 
 
-
 def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, out: Path, int8: bool) -> list[str]:
     """The card's Reproduce section: the data, the train command(s) and the export."""
     # a free-run stage (export/free_run_stages.py) reproduces as the one command that ran it

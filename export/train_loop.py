@@ -340,7 +340,8 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
         log(f"free-run loss: weight {args.free_run:g} (body {args.free_run_body:g}), {args.free_run_frames} frames scored after {args.free_run_lead} "
             "unscored, " + _free_run_source(minutes, args.free_run_lead + args.free_run_frames, args.free_run_hear))
         if minutes > 0:
-            sounds = pool_sounds(windows.norms.feature_norm, windows.dataset.feature_names)
+            # the sounds cost a feature extraction at start-up: only for a pool that will hear them
+            sounds = pool_sounds(windows.norms.feature_norm, windows.dataset.feature_names) if args.free_run_hear else []
             pool = FreeRunPool([windows.norms.frames(r.motion, r.features) for r in windows.dataset.split("train")],
                                args.batch_size, minutes, device, sounds, args.free_run_hear)
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
