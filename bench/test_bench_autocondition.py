@@ -16,6 +16,7 @@ import torch
 
 from export.model import MDRNN, PRESETS, mdn_nll
 from export.autocondition import autoconditioned_rollout
+from timing import bench_median_s  # noqa: E402
 
 BATCH, SEQ_LEN = 32, 300  # the default batch: per-step overhead is fixed, so a smaller batch costs relatively more
 ROUNDS = 3
@@ -51,8 +52,7 @@ def test_bench_auto_conditioned_update(benchmark, gt, gen):
         x, y = torch.rand(BATCH, SEQ_LEN, 69, generator=g), torch.rand(BATCH, SEQ_LEN, 66, generator=g)
         _update(model, opt, x, y, gt, gen)  # warm-up: oneDNN primitive creation
         plain_s = _seconds(lambda: _update(model, opt, x, y, SEQ_LEN, 0))
-        benchmark.pedantic(lambda: _update(model, opt, x, y, gt, gen), rounds=ROUNDS, iterations=1)
-        ratio = benchmark.stats.stats.median / plain_s
+        ratio = bench_median_s(benchmark, lambda: _update(model, opt, x, y, gt, gen), rounds=ROUNDS, warmup=0) / plain_s
         benchmark.extra_info["plain_frames_per_s"] = BATCH * SEQ_LEN / plain_s
         benchmark.extra_info["auto_conditioned_over_plain"] = ratio
         assert ratio < MAX_RATIO

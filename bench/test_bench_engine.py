@@ -4,7 +4,13 @@
   paced at 30 Hz, against the same tick back to back (the cache-warm baseline, same run);
 - emission timing: deviation of each send from the grid t0 + k / 30, over DANCER_BENCH_SECONDS
   (default 30 s; the acceptance figure asks for 30-60 s);
-- `dancer run`: start to first OSC frame, and resident memory while running.
+- `dancer run`: start to first OSC frame, and resident memory while running, against a Python
+  process that imports what the engine imports plus torch (which the live engine never loads), same run.
+
+Asserted: paced per-frame compute p50 <= PACED_MAX_RATIO x the back-to-back p50 (same run); `dancer
+run`'s resident memory below that process's (and no libtorch mapped). Budgets, absolute by nature and said so:
+each send within its own 33 ms period (emission lateness p99 < 1/30 s), overruns <= 1 % of the
+frames (at least 1 allowed), the first frame within START_BUDGET_S of the process start.
 
 Run: NUMBA_CACHE_DIR=.numba_cache .venv/bin/python -m pytest bench/test_bench_engine.py -q -s
 """
@@ -27,17 +33,17 @@ from engine.sampler import MixtureSampler
 from engine.sources import NoiseSource
 
 SECONDS = float(os.environ.get("DANCER_BENCH_SECONDS", "30"))
+PACED_MAX_RATIO = 4.0  # paced / back-to-back frame p50: cold caches at the cadence cost (1.5-2.5x measured), not this much
+START_BUDGET_S = 10.0  # budget: `dancer run` to its first frame (1.1 s measured with a warm numba cache)
+# the baseline process: the engine's own heavy imports plus torch, which the live engine never loads
+TORCH_PROBE = ("import sys, numpy, scipy.signal, numba, onnxruntime, torch; print('ready', flush=True); sys.stdin.readline()")
 
 
 @pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
+def model_path(bench_models):
     if os.environ.get("DANCER_BENCH_MODEL"):
         return os.environ["DANCER_BENCH_MODEL"]
-    pytest.importorskip("torch")
-    from export.onnx import export_checkpoint, random_checkpoint  # as tests/conftest.py's random_model_path
-    path = tmp_path_factory.mktemp("models") / "random_small.onnx"
-    export_checkpoint(random_checkpoint("small", seed=0), path)
-    return str(path)
+    return str(bench_models("small")[1])  # random weights, seed 0 (bench/conftest.py)
 
 
 def _engine(path, sink):
@@ -76,7 +82,15 @@ def test_frame_compute_and_emission_timing_at_30hz(benchmark, model_path):
     benchmark.extra_info.update(figures)
     print("\n" + " ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in figures.items()))
     sink.close()
-    assert eng.clock.overruns <= n // 100  # sanity: the loop kept its rhythm
+    assert figures["paced_over_b2b_p50"] <= PACED_MAX_RATIO, figures
+    # budgets: the 30 Hz clock itself
+    assert figures["emit_dev_ms_p99"] < 1e3 / FPS, figures
+    assert eng.clock.overruns <= max(1, n // 100), figures
+
+
+def _rss_mb(pid) -> float:
+    with open(f"/proc/{pid}/status") as fh:
+        return int([line for line in fh if line.startswith("VmRSS")][0].split()[1]) / 1024
 
 
 def test_run_start_to_first_frame_and_rss(benchmark, model_path):
@@ -98,12 +112,24 @@ def test_run_start_to_first_frame_and_rss(benchmark, model_path):
         rx.recv(65536)
         result["first_frame_s"] = time.perf_counter() - t0
         time.sleep(1.0)
-        with open(f"/proc/{proc.pid}/status") as fh:
-            rss = [line for line in fh if line.startswith("VmRSS")][0]
-        result["rss_mb"] = int(rss.split()[1]) / 1024
+        result["rss_mb"] = _rss_mb(proc.pid)
+        result["torch_loaded"] = any("libtorch" in line for line in open(f"/proc/{proc.pid}/maps"))
         proc.wait(10)
+        result["exit_code"] = proc.returncode
 
     benchmark.pedantic(once, rounds=1, iterations=1)
+    # the baseline, same run: a Python with the engine's imports plus torch
+    probe = subprocess.Popen([sys.executable, "-c", TORCH_PROBE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert probe.stdout.readline().strip() == "ready"
+        result["torch_import_rss_mb"] = _rss_mb(probe.pid)
+    finally:
+        probe.communicate("\n", timeout=30)
+    result["rss_over_torch_import"] = result["rss_mb"] / result["torch_import_rss_mb"]
     benchmark.extra_info.update(result)
-    print(f"\nstart_to_first_frame_s={result['first_frame_s']:.2f} rss_mb={result['rss_mb']:.0f}")
+    print(f"\nstart_to_first_frame_s={result['first_frame_s']:.2f} rss_mb={result['rss_mb']:.0f} "
+          f"(the same imports plus torch: {result['torch_import_rss_mb']:.0f} MB)")
     rx.close()
+    assert result["exit_code"] == 0 and not result["torch_loaded"], result
+    assert result["rss_mb"] < result["torch_import_rss_mb"], result
+    assert result["first_frame_s"] < START_BUDGET_S, result  # budget, see START_BUDGET_S

@@ -17,7 +17,7 @@ pytest.importorskip("torch")
 
 from engine.model import DancerModel  # noqa: E402
 from export.eval_rollout import rollout_conditions  # noqa: E402
-from export.onnx import export_checkpoint, random_checkpoint  # noqa: E402
+from timing import bench_median_s  # noqa: E402
 
 FRAMES = 120
 FOLLOW_ROWS, SEEDS = 8, 5  # 2 recordings x 4 conditions; 5 sampled rollouts each
@@ -26,10 +26,8 @@ MIN_SPEEDUP = 5.0
 
 
 @pytest.fixture(scope="module")
-def small_model(tmp_path_factory):
-    path = tmp_path_factory.mktemp("bench_eval") / "small.onnx"
-    export_checkpoint(random_checkpoint("small", seed=0), path, parity_steps=20)
-    return DancerModel(path, threads=1)
+def small_model(bench_models):
+    return DancerModel(bench_models("small")[1], threads=1)  # random weights, seed 0 (bench/conftest.py)
 
 
 def inputs(model, rows):
@@ -58,10 +56,7 @@ def test_bench_batched_rollout_vs_batch_1(benchmark, small_model):
     t0 = time.perf_counter()
     run_one_by_one(small_model, frames)
     single_s = time.perf_counter() - t0
-    benchmark.pedantic(run_batched, args=(small_model, frames), rounds=3, iterations=1, warmup_rounds=1)
-    if benchmark.stats is None:
-        pytest.skip("benchmarks disabled")
-    batched_s = benchmark.stats.stats.median
+    batched_s = bench_median_s(benchmark, lambda: run_batched(small_model, frames), rounds=3, warmup=1)
     rows = FOLLOW_ROWS * (1 + SEEDS)
     speedup = single_s / batched_s
     benchmark.extra_info.update({"rows": rows, "frames": FRAMES, "batched_ms_per_frame": 1e3 * batched_s / FRAMES,

@@ -64,7 +64,9 @@ def test_bench_stream_hop_vs_naive_recompute(benchmark):
         s.push(hops[next(it) % n_hops])
 
     benchmark.pedantic(one_hop, rounds=600, iterations=1, warmup_rounds=20)
-    stream_ts = np.array(benchmark.stats.stats.data)
+    # under --benchmark-disable pedantic runs once and keeps no stats: time the same hops here
+    stream_ts = (np.array(benchmark.stats.stats.data) if benchmark.stats is not None
+                 else time_per_call(lambda k: one_hop(), 600))
 
     sos_low, sos_high = (F.band_sos(b) for b in F.FLUX_BANDS_HZ)
     rho = F.resonance_curve()

@@ -19,6 +19,7 @@ import pytest
 from engine.bench import run_passes
 from export.bench_torch import TorchStep, torch_net
 from engine.model import DancerModel
+from timing import bench_median_s  # noqa: E402
 
 SECONDS = float(os.environ.get("DANCER_BENCH_SECONDS", "3"))  # per pass; 4 passes per test
 PREWARM_MS = 4.0
@@ -65,10 +66,7 @@ def test_bench_default_step_vs_torch_eager(benchmark, bench_models):
         baseline.step(frame)
         times.append(time.perf_counter() - t0)
     torch_s = float(np.median(times))
-    benchmark.pedantic(model.step, args=(frame,), rounds=300, iterations=1, warmup_rounds=20)
-    if benchmark.stats is None:
-        pytest.skip("benchmarks disabled")
-    onnx_s = benchmark.stats.stats.median
+    onnx_s = bench_median_s(benchmark, lambda: model.step(frame), rounds=300, warmup=20)
     benchmark.extra_info.update({"onnx_ms": 1e3 * onnx_s, "torch_ms": 1e3 * torch_s, "speedup": torch_s / onnx_s,
                                  "load_avg_1m": os.getloadavg()[0]})
     print(f"\nsmall step: onnxruntime {1e3 * onnx_s:.3f} ms, torch eager {1e3 * torch_s:.3f} ms "

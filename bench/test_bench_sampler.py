@@ -1,6 +1,8 @@
 """Sampler per frame (K = 3, D = 66, one dancer) against a numpy implementation in the same run.
 
-Target: <= 20 us per frame (docs/performance-notes.md: numpy 11-15 us, numba 2-5 us).
+Asserted: the numba draw is at least MIN_SPEEDUP x the numpy one, timed in the same run (the
+20 us per frame target, docs/performance-notes.md: numpy 11-15 us, numba 2-5 us, is printed, not asserted:
+an absolute time on a shared machine says more about the neighbours than about the sampler).
 Run: .venv/bin/python -m pytest bench/test_bench_sampler.py --benchmark-only
 """
 
@@ -9,12 +11,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pytest
 
 from engine.sampler import MixtureSampler, warm_up
+from timing import bench_median_s  # noqa: E402
 
 K, D = 3, 66
-TARGET_US = 20.0
+TARGET_US = 20.0  # reported
+MIN_SPEEDUP = 2.0
 ROUNDS = 300
 ITERATIONS = 20
 
@@ -49,12 +52,9 @@ def test_bench_sampler_per_frame_vs_numpy(benchmark):
     sampler = MixtureSampler(seed=0)
     rng = np.random.default_rng(0)
     numpy_us = median_us(lambda: numpy_sample(rng, pi, mu, sigma))
-    benchmark.pedantic(sampler.sample, args=(pi, mu, sigma), rounds=ROUNDS, iterations=ITERATIONS, warmup_rounds=10)
-    if benchmark.stats is None:
-        pytest.skip("benchmarks disabled")
-    numba_us = 1e6 * benchmark.stats.stats.median
+    numba_us = 1e6 * bench_median_s(benchmark, lambda: sampler.sample(pi, mu, sigma), ROUNDS, warmup=10,
+                                    iterations=ITERATIONS)
     benchmark.extra_info.update({"numba_us": numba_us, "numpy_us": numpy_us, "speedup_vs_numpy": numpy_us / numba_us,
                                  "target_us": TARGET_US})
     print(f"\nsampler K={K} D={D}: numba {numba_us:.1f} us, numpy {numpy_us:.1f} us ({numpy_us / numba_us:.1f}x)")
-    assert numba_us <= TARGET_US
-    assert numba_us < numpy_us
+    assert numpy_us / numba_us >= MIN_SPEEDUP

@@ -2,9 +2,10 @@
 the same step without it, interleaved frame by frame in the same run, on the same features.
 
 The keeper measures six body distances of every drawn pose and, on the frames whose shape left the
-training range, blends and re-locks them: it must not move the frame budget. Asserted: it adds
-<= 0.05 ms to the median step (small model, one dancer; the step itself is ~0.3-0.5 ms), and the
-median ratio stays <= 1.3.
+training range, blends and re-locks them: it must not move the frame budget. Asserted: the median
+step with the keeper is <= MAX_RATIO x the median step without it, interleaved in the same run
+(small model, one dancer; measured +0.019-0.027 ms on a 0.35-0.40 ms step, 1.05-1.08x; the added
+ms are printed).
 
 Run: NUMBA_CACHE_DIR=.numba_cache .venv/bin/python -m pytest bench/test_bench_steer.py -q -s
 """
@@ -21,8 +22,7 @@ from engine.build import build_engine
 from engine.model_files import default_model_path, load_model
 
 FRAMES = 2000
-MAX_ADDED_MS = 0.05
-MAX_RATIO = 1.3
+MAX_RATIO = 1.2
 
 
 def test_bench_keeper_adds_little_to_a_step(benchmark):
@@ -52,4 +52,4 @@ def test_bench_keeper_adds_little_to_a_step(benchmark):
            "ratio": med[True] / med[False], "steered_fraction": steered, "load_avg_1m": os.getloadavg()[0]}
     benchmark.extra_info.update(fig)
     print("\nkeeper: " + " ".join(f"{k}={v:.4f}" for k, v in fig.items()))
-    assert fig["added_ms"] <= MAX_ADDED_MS and fig["ratio"] <= MAX_RATIO
+    assert fig["ratio"] <= MAX_RATIO

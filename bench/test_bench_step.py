@@ -20,7 +20,7 @@ onnx = pytest.importorskip("onnx")
 
 from engine.model import DancerModel  # noqa: E402
 from export.onnx import build_model, export_checkpoint, random_checkpoint  # noqa: E402
-from timing import median_s  # noqa: E402
+from timing import bench_median_s, median_s  # noqa: E402
 
 ROUNDS = 300
 TORCH_ROUNDS = 100
@@ -52,10 +52,7 @@ def stepper(path):
 
 
 def bench_median(benchmark, fn):
-    benchmark.pedantic(fn, rounds=ROUNDS, iterations=1, warmup_rounds=20)
-    if benchmark.stats is None:
-        pytest.skip("benchmarks disabled")
-    return benchmark.stats.stats.median
+    return bench_median_s(benchmark, fn, ROUNDS, warmup=20)
 
 
 def test_bench_fp32_step_vs_bandwidth_floor(benchmark, paper):

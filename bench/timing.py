@@ -17,3 +17,17 @@ def median_s(fn, rounds: int, warmup: int = 10) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def bench_median_s(benchmark, fn, rounds: int, warmup: int = 10, iterations: int = 1) -> float:
+    """Median wall time of one fn() call in seconds, measured through pytest-benchmark (its table and
+    JSON get the figures); under --benchmark-disable, where pedantic calls fn once and keeps no
+    stats, the same rounds are timed here instead, so the test's ratio is asserted either way."""
+    benchmark.pedantic(fn, rounds=rounds, iterations=iterations, warmup_rounds=warmup)
+    if benchmark.stats is not None:
+        return float(benchmark.stats.stats.median)
+
+    def batch():
+        for _ in range(iterations):
+            fn()
+    return median_s(batch, rounds, warmup) / iterations

@@ -39,7 +39,8 @@ JOINT_SHAPE = (N_JOINTS, N_COORDS)  # a pose as (22, 3)
 # --- audio features (docs/features.md) ------------------------------------------------------------
 FEATURE_NAMES: tuple[str, ...] = ("pulse_clarity", "flux_low", "flux_high")  # the paper's three
 BEAT_FEATURE_NAMES: tuple[str, ...] = ("beat_sin", "beat_cos")  # the online beat tracker's phase
-ALL_FEATURE_NAMES = FEATURE_NAMES + BEAT_FEATURE_NAMES  # every feature the engine can compute, in order
+QUICK_FEATURE_NAMES: tuple[str, ...] = ("onset", "loudness")  # short windows (0.25 s, 0.4 s): a drop, now
+ALL_FEATURE_NAMES = FEATURE_NAMES + BEAT_FEATURE_NAMES + QUICK_FEATURE_NAMES  # every feature the engine computes, in order
 
 # --- the exported model (ONNX) --------------------------------------------------------------------
 METADATA_KEY = "dancer"  # metadata_props key holding the JSON below

@@ -1,5 +1,5 @@
-"""`dancer features AUDIO --out F.npy|F.csv [--beat]`: the (J, 3) causal features of an audio file, (J, 5)
-with the beat (beat_sin, beat_cos)."""
+"""`dancer features AUDIO --out F.npy|F.csv [--beat] [--quick]`: the (J, 3) causal features of an audio
+file, (J, 5) with the beat (beat_sin, beat_cos), two more with the quick onset and loudness."""
 
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write every field of docs/features.md §3.3 (csv only), not just the 3 features")
     parser.add_argument("--beat", action="store_true",
                         help="add the beat tracker's beat_sin, beat_cos (J, 5); with --all also beat_phase, "
-                             "beat_bpm, beat_confidence")
+                             "beat_bpm, beat_confidence and the confidence's inputs")
+    parser.add_argument("--quick", action="store_true",
+                        help="add the quick features onset, loudness (after the beat's, if any)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -34,19 +36,19 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: folder {out_dir} does not exist")
 
     from engine.audio_io import load_audio
-    from engine.features import ALL_FEATURE_NAMES, FEATURE_NAMES, extract, extract_all
+    from engine.features import BEAT_FEATURE_NAMES, FEATURE_NAMES, QUICK_FEATURE_NAMES, extract, extract_all
 
     audio, sample_rate = load_audio(args.audio)
     beat = bool(args.beat)
-    names = ALL_FEATURE_NAMES if beat else FEATURE_NAMES
+    names = FEATURE_NAMES + (BEAT_FEATURE_NAMES if beat else ()) + (QUICK_FEATURE_NAMES if args.quick else ())
     if args.all:
-        fields = extract_all(audio, sample_rate, beat=beat)
+        fields = extract_all(audio, sample_rate, beat=beat, quick=bool(args.quick))
         names = list(fields)
         table = np.column_stack([fields[k].astype(np.float64) for k in names])
         np.savetxt(args.out, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
         n_rows = table.shape[0]
     else:
-        feats = extract(audio, sample_rate, beat=beat)
+        feats = extract(audio, sample_rate, names=names)
         if ext == ".npy":
             np.save(args.out, feats)
         else:

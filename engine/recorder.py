@@ -71,8 +71,12 @@ class Recorder:
         path = path if path.endswith(".npy") else path + ".npy"
         self.path = path
         self.features_path = path[:-4] + ".features.npy"
-        self.poses = NpyAppender(path, JOINT_SHAPE)
-        self.feats = NpyAppender(self.features_path, (int(n_features),))
+        self._start(NpyAppender(path, JOINT_SHAPE), NpyAppender(self.features_path, (int(n_features),)))
+
+    def _start(self, poses, feats, *others) -> None:
+        """The appenders: poses and feats get a row per frame; all (others too) are flushed together."""
+        self.poses, self.feats = poses, feats
+        self._files = (poses, feats, *others)
         self._last_flush = time.monotonic()
 
     def append(self, pose, feats) -> None:
@@ -85,12 +89,12 @@ class Recorder:
             self._last_flush = now
 
     def flush(self) -> None:
-        self.poses.flush()
-        self.feats.flush()
+        for f in self._files:
+            f.flush()
 
     def close(self) -> None:
-        self.poses.close()
-        self.feats.close()
+        for f in self._files:
+            f.close()
 
 
 class MemoryRecorder:

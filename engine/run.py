@@ -6,7 +6,9 @@ Options may also come from `--config FILE.toml` (keys = option names with unders
 `--record OUT.npy` writes the emitted poses as OUT.npy, float32 (T, 22, 3) metres, and the
 features the steps used as OUT.features.npy, float32 (T, F), F the model's feature count (3, or 5
 with the beat), through engine.recorder.Recorder: valid .npy files at any moment, and after
-SIGINT/SIGTERM they hold every emitted frame.
+SIGINT/SIGTERM they hold every emitted frame. `--record OUT.bvh` writes a BVH on the model's
+skeleton instead (Y up, centimetres), the features as OUT.features.npy and the audio the
+features heard as OUT.wav, from frame 0 (engine/bvh_recorder.py), just as safe to cut off.
 
 Output: on a TTY, one status line updated in place at 2 Hz; otherwise key=value log lines on
 stderr every LOG_S seconds, plus one at start and one at exit.
@@ -56,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--sigma-temperature", type=float, help="spread temperature >= 0 (default 1)")
     a("--seed", type=int, help="sampler seed (default 0)")
     a("--seconds", type=float, help="stop after this long (default: run until SIGINT/SIGTERM)")
-    a("--record", metavar="OUT.npy", help="write emitted poses (and OUT.features.npy)")
+    a("--record", metavar="OUT.npy|OUT.bvh", help="write emitted poses (and OUT.features.npy); "
+                                                "OUT.bvh: a BVH (Y up, cm) and the heard audio as OUT.wav")
     a("--no-joints", action="store_true", default=None, help="leave out the 22 /dancer/joint/<name> messages")
     a("--up", choices=("z", "y"), help="output up axis (default z; y converts to Y-up right-handed)")
     a("--units", choices=("m", "mm"), help="output units (default m)")
@@ -200,6 +203,16 @@ class Reporter:
         self.stream.flush()
 
 
+def open_recording(path: str, engine):
+    """`--record PATH` for a built engine: PATH.bvh -> engine.bvh_recorder.BvhRecorder (a BVH on the
+    model's skeleton, the heard audio beside it as PATH.wav), anything else -> engine.recorder.Recorder."""
+    if path.lower().endswith(".bvh"):
+        from engine.bvh_recorder import BvhRecorder
+        return BvhRecorder(path, engine)
+    from engine.recorder import Recorder
+    return Recorder(path, engine.model.n_features)
+
+
 def main(args: argparse.Namespace) -> int:
     opts = resolve(args)
     recorder = None
@@ -219,8 +232,7 @@ def main(args: argparse.Namespace) -> int:
             viewer = Viewer(opts["view"], allow=parse_allow(opts["allow"])).start().attach(engine)
             print(f"event=view url={viewer.url}", file=sys.stderr, flush=True)
         if opts["record"]:
-            from engine.recorder import Recorder
-            recorder = Recorder(opts["record"], engine.model.n_features)
+            recorder = open_recording(opts["record"], engine)
             engine.set_recorder(recorder)
         if opts["realtime"]:
             from engine.loop import set_realtime

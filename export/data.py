@@ -597,19 +597,27 @@ def load_motion(path, fps: float = FPS, mapping=None, smooth_hz: float | None = 
                             check_height)[0]
 
 
-def _read_array(path: Path) -> np.ndarray:
+def read_stored_array(path) -> np.ndarray:
+    """The array a .npy holds, or a .npz's 'poses' or 'motion' array (or its only one), as stored;
+    UsageError naming the file otherwise."""
+    path = Path(path)
     if path.stat().st_size == 0:
         raise UsageError(f"{path}: empty file")
     try:
         data = np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise UsageError(f"{path}: unreadable array file ({type(exc).__name__})") from None
+    except Exception as exc:  # numpy raises several types for a file that is not an array
+        raise UsageError(f"{path}: not a readable .npy/.npz array ({type(exc).__name__})") from None
     if isinstance(data, np.lib.npyio.NpzFile):
         keys = list(data.files)
         key = next((k for k in ("poses", "motion") if k in keys), keys[0] if len(keys) == 1 else None)
         if key is None:
-            raise UsageError(f"{path}: NPZ needs a 'poses' or 'motion' array (has {', '.join(keys)})")
+            raise UsageError(f"{path}: NPZ needs a 'poses' or 'motion' array (has {', '.join(keys) or 'none'})")
         data = data[key]
+    return data
+
+
+def _read_array(path: Path) -> np.ndarray:
+    data = read_stored_array(path)
     try:
         motion = as_motion(data).astype(np.float64)
     except ValueError as exc:

@@ -119,3 +119,13 @@ def beat_periods(dataset, stimuli: dict[str, list[str]]) -> dict[str, list[float
     """{condition: the beat period (s) of each recording's stimulus, None without a tempo}."""
     return {c: [60.0 / t if (t := stimulus_info(dataset, name).get("tempo_bpm")) else None for name in names]
             for c, names in stimuli.items()}
+
+
+def stimulus_tempo_changes(dataset, stimuli: dict[str, list[str]]) -> dict[str, list[list[tuple]]]:
+    """{condition: each recording's stimulus's tempo changes}: export/tempo_following.py's
+    tempo_changes of the stimulus's `tempo_segments` (the corpus's tempo map, docs/corpus.md, in
+    the manifest's stimuli or the package's), [] for a song of one tempo or none."""
+    from export.tempo_following import tempo_changes
+
+    return {c: [tempo_changes(stimulus_info(dataset, name).get("tempo_segments")) for name in names]
+            for c, names in stimuli.items()}

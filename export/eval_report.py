@@ -69,8 +69,18 @@ def headline(report: dict) -> dict:
         row["first_bad_s"] = float(np.median([r["first_bad_s"] for r in runs])) if runs else None
         long_run = (st["conditions"].get(c) or {}).get("engine") or {}
         row["long_resets_per_min"] = spread_mean(long_run.get("resets_per_min"))
+        row.update(tempo_headline(g))
         out[c] = row
     return out
+
+
+def tempo_headline(entry: dict) -> dict:
+    """A mode entry's tempo-following figures (export/tempo_following.py), None where not measured
+    (no tempo, no change, or a report written before they were): the fraction of runs whose dominant
+    rhythm follows the tempo, the mean distance to the nearest simple ratio, the fraction of tempo
+    changes followed and the mean seconds to follow one."""
+    return {key: spread_mean(entry.get(key)) for key in
+            ("tempo_follows", "tempo_ratio_distance", "tempo_changes_followed", "tempo_follow_time_s")}
 
 
 def true_r(coupling: dict) -> float | None:
@@ -162,6 +172,9 @@ def findings(report: dict) -> list[str]:
                      " (how often the model alone would drift out of it).")
     elif not report["settings"].get("steer", True):
         lines.append("Measured without the engine's body keeper (--no-steer): the model under the reset rule alone.")
+    tempo = tempo_finding(report)
+    if tempo:
+        lines.append(tempo)
     if report.get("stability"):
         lines.append(_stability_finding(report["stability"], report["headline"]))
     return lines
@@ -194,6 +207,7 @@ def report_markdown(report: dict) -> str:
              "## Findings", ""]
     lines += [f"- {f}" for f in report["findings"]] + [""]
     lines += headline_markdown(report)
+    lines += tempo_markdown(report)
     lines += ["## Likelihood (follow mode)", "",
               "| predictor | NLL (nats/frame, units) | NLL (metres) | mean joint error (mm) | gap to own music (blocks) |",
               "|---|---|---|---|---|"]
@@ -269,6 +283,11 @@ def headline_markdown(report: dict) -> list[str]:
     rows += [(f"{k[2:]} r ÷ dataset's", (lambda key: lambda h: num(h["coupling_ratio"].get(key)))(k)) for k in keys]
     rows += [("beat alignment (beat / half-beat grid)", lambda h: "–" if h["beat_align"] is None else
               f"{h['beat_align']:.2f} / {num(h['beat_align_offbeat'])}")]
+    rows += [("dominant rhythm a simple ratio of the tempo (±5 %): fraction of runs", lambda h: num(h.get("tempo_follows"))),
+             ("its distance to the nearest simple ratio (relative)", lambda h: num(h.get("tempo_ratio_distance"), 3)),
+             ("follows a tempo change: seconds (fraction of changes followed)", lambda h: "–"
+              if h.get("tempo_changes_followed") is None else
+              f"{num(h.get('tempo_follow_time_s'), 1)} ({h['tempo_changes_followed']:.2f})")]
     if st:
         rows.append((f"bare model, {st['seconds'] / 60:.0f} min free run: stable runs", lambda h: h["stable_runs"] or "–"))
         rows.append(("bare model: seconds to its first bad frame (median)", lambda h: num(h.get("first_bad_s"), 1)))
@@ -282,9 +301,59 @@ def headline_markdown(report: dict) -> list[str]:
     ref = report["reference"]
     lines += ["", f"Recordings: FID_k {num(spread_mean(ref.get('fid_k')), 1)} (training vs test recordings), hand speed "
               f"{num(spread_mean(ref.get('speed_hands_mps')))} m/s, body speed {num(spread_mean(ref.get('speed_body_mps')))} m/s, beat alignment "
-              f"{num(spread_mean(ref.get('beat_align')))} / {num(spread_mean(ref.get('beat_align_offbeat')))}. A coupling ratio is the generated "
+              f"{num(spread_mean(ref.get('beat_align')))} / {num(spread_mean(ref.get('beat_align_offbeat')))}, "
+              f"dominant rhythm a simple ratio of the tempo in a fraction {num(spread_mean(ref.get('tempo_follows')))} "
+              "of them. A coupling ratio is the generated "
               "motion's r with the features it heard over the dataset's documented r (1 = reproduced).", ""]
     return lines
+
+
+def tempo_markdown(report: dict) -> list[str]:
+    """The tempo-following table, one row per test recording with a tempo: the song's tempo, the
+    recording's dominant rhythm, and generate mode's per condition (median over seeds, runs that
+    follow); [] for a report without them or songs without a tempo."""
+    ref = report["reference"].get("tempo_by_recording")
+    if not ref or not any(r["tempo_bpm"] for r in ref):
+        return []
+    gen = {c: report["conditions"][c]["generate"].get("tempo_by_recording") or [] for c in ("own", "unseen")}
+
+    def cell(r: dict | None) -> str:
+        if not r or not r["tempo_bpm"]:
+            return "–"
+        hz = [x for x in r["rhythm_hz"] if x is not None]
+        follows = [x for x in r["tempo_follows"] if x is not None]
+        ratios = [x for x, d in zip(r["tempo_ratio"], r["tempo_ratio_distance"]) if x is not None]
+        if not hz:
+            return "–"
+        return (f"{np.median(hz):.2f} Hz at {r['tempo_bpm']:.0f} BPM, ×{max(set(ratios), key=ratios.count):g} "
+                f"({int(sum(follows))}/{len(follows)} follow)" if ratios else f"{np.median(hz):.2f} Hz")
+
+    lines = ["## Tempo following", "",
+             "Dominant rhythm (peak of the mean joint speed spectrum, docs/datasets.md, \"Tempo following in `dancer evaluate`\") against "
+             "the song's tempo: the nearest simple ratio (¼, ½, 1, 2) and how many runs lie within ±5 % of it.", "",
+             "| recording | recorded dance | generate, own music | generate, unseen song |", "|---|---|---|---|"]
+    for i, name in enumerate(report["settings"]["recordings"]):
+        lines.append(f"| {name} | {cell(ref[i])} | " +
+                     " | ".join(cell(gen[c][i] if i < len(gen[c]) else None) for c in ("own", "unseen")) + " |")
+    return lines + [""]
+
+
+def tempo_finding(report: dict) -> str | None:
+    """The findings' line on tempo following with the own music (None without a tempo)."""
+    own, ref = report["conditions"]["own"]["generate"], report["reference"]
+    runs, dancers = own.get("tempo_follows") or {}, ref.get("tempo_follows") or {}
+    if runs.get("mean") is None:
+        return None
+    text = (f"Tempo following, own music: the generated dance's dominant rhythm is a simple ratio of the song's tempo "
+            f"(¼, ½, 1 or 2, ±5 %) in {runs['mean']:.0%} of {runs['n']} runs")
+    if dancers.get("mean") is not None:
+        text += f"; the recorded dances' in {dancers['mean']:.0%} of {dancers['n']}"
+    changed = own.get("tempo_changes_followed") or {}
+    if changed.get("mean") is not None:
+        seconds = (own.get("tempo_follow_time_s") or {}).get("mean")
+        text += (f"; after a tempo change it follows the new tempo in {changed['mean']:.0%} of the runs"
+                 + (f", {seconds:.1f} s after the change (mean)" if seconds is not None else ""))
+    return text + "."
 
 
 def jsonable(value):

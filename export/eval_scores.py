@@ -14,6 +14,7 @@ from engine.contract import FEATURE_NAMES, FPS, JOINT_SHAPE, MODES
 from export import eval_measures as em
 from export.eval_conditions import CONDITIONS
 from export.measures import MEASURES, coupling_r
+from export.tempo_following import change_measures, tempo_measures
 
 # Seconds per block for the spread of NLL within recordings, and the independent units of the
 # listening verdict: a dance's NLL is correlated over seconds (phrases, tempo), so 10 s blocks
@@ -22,8 +23,11 @@ NLL_BLOCK_S = 20.0
 
 
 def motion_measures(motion: np.ndarray, features: np.ndarray, reference: np.ndarray, beats: np.ndarray,
-                    couplings: list[dict], start: int, offbeat_s: float | None) -> dict:
-    """Every per-motion measure. motion/reference (T, 22, 3) metres, features (T, 3) raw; frames >= start."""
+                    couplings: list[dict], start: int, period_s: float | None, changes=()) -> dict:
+    """Every per-motion measure. motion/reference (T, 22, 3) metres, features (T, 3) raw; frames >= start.
+    period_s: the music's beat period (None without a tempo); changes: its tempo changes
+    (export/tempo_following.py's tempo_changes, on the song's clock, frame 0 at 0 s)."""
+    offbeat_s = _half_beat(period_s)
 
     seg = motion[start:]
     out = dict(em.jitter(seg))
@@ -38,11 +42,15 @@ def motion_measures(motion: np.ndarray, features: np.ndarray, reference: np.ndar
     out["beat_align"] = em.beat_alignment(beats, motion_beats)
     # Chance level: the same motion against the grid shifted by half a beat.
     out["beat_align_offbeat"] = em.beat_alignment(beats + offbeat_s, motion_beats) if offbeat_s else None
+    out.update(tempo_measures(seg, 60.0 / period_s if period_s else None))
+    out.update(change_measures(seg, list(changes), start / FPS))
     return out
 
 
+TEMPO_KEYS = ("rhythm_hz", "tempo_ratio", "tempo_ratio_distance", "tempo_follows", "tempo_changes_followed",
+              "tempo_follow_time_s")
 MEASURE_KEYS_BASE = ("accel_mps2", "jerk_mps3", "speed_head_mps", "speed_hands_mps", "speed_feet_mps",
-                     "speed_body_mps", "distance_to_priming_m", "beat_align", "beat_align_offbeat")
+                     "speed_body_mps", "distance_to_priming_m", "beat_align", "beat_align_offbeat") + TEMPO_KEYS
 
 
 def dataset_couplings(dataset) -> list[dict]:
@@ -97,34 +105,40 @@ def _half_beat(period: float | None) -> float | None:
 
 
 def reference_measures(real: np.ndarray, features: np.ndarray, beats: list, periods: list, couplings: list[dict],
-                       prime: int, train) -> dict:
+                       prime: int, train, changes: list | None = None) -> dict:
     """The measures of the test recordings themselves (real (R, T, 22, 3) metres, hearing their own
-    music), and the FID_k of the training recordings against them: the floor of FID_k."""
+    music), and the FID_k of the training recordings against them: the floor of FID_k.
+    changes: each recording's song's tempo changes (none when None)."""
     R = len(real)
-    rows = [motion_measures(real[r], features[r], real[r], beats[r], couplings, prime, _half_beat(periods[r]))
+    changes = changes or [[] for _ in range(R)]
+    rows = [motion_measures(real[r], features[r], real[r], beats[r], couplings, prime, periods[r], changes[r])
             for r in range(R)]
     reference = {k: em.spread([row[k] for row in rows]) for k in rows[0]}
+    reference["tempo_by_recording"] = tempo_by_recording(rows, periods, 1)
     fid_floor = em.fid_k([r.motion for r in train], [real[r, prime:] for r in range(R)]) if train else None
     reference["fid_k"] = {"mean": fid_floor, "note": "FID_k of the training recordings against the test recordings"}
     return reference
 
 
 def condition_scores(run: dict, motions: dict, mean_m: np.ndarray, real: np.ndarray, feats: dict, beats: dict,
-                     periods: dict, couplings: list[dict], prime: int, start: int, log_jac: float) -> dict:
+                     periods: dict, couplings: list[dict], prime: int, start: int, log_jac: float,
+                     changes: dict | None = None) -> dict:
     """{condition: {mode: {measure: spread}}}: the motion measures and FID_k of every mode, the
     resets of generate, the likelihoods of follow. motions[mode] (C, R, S, T, 22, 3) and mean_m
     (C, R, T, 22, 3) metres; run: rollout_conditions' outputs; scored from frame `start` (NLL)
-    and `prime` (motion)."""
+    and `prime` (motion). changes: {condition: each recording's song's tempo changes}."""
     C, R, S, T = motions["follow"].shape[:4]
     nll = run["nll"].reshape(C, R, T)
+    changes = changes or {c: [[] for _ in range(R)] for c in CONDITIONS}
     results: dict = {}
     for ci, c in enumerate(CONDITIONS):
         results[c] = {}
         for mode in MODES:
             rows = [motion_measures(motions[mode][ci, r, s], feats[c][r], real[r], beats[c][r], couplings, prime,
-                                    _half_beat(periods[c][r]))
+                                    periods[c][r], changes[c][r])
                     for r in range(R) for s in range(S)]
             entry = {k: em.spread([row[k] for row in rows]) for k in rows[0]}
+            entry["tempo_by_recording"] = tempo_by_recording(rows, periods[c], S)
             fids = [em.fid_k([real[r, prime:] for r in range(R)], [motions[mode][ci, r, s, prime:] for r in range(R)])
                     for s in range(S)]
             entry["fid_k"] = em.spread(fids)
@@ -158,3 +172,15 @@ def follow_likelihood(nll: np.ndarray, ci: int, mean_m: np.ndarray, real: np.nda
         gap_blk = np.concatenate([block_means(nll[ci, r, start:] - nll[0, r, start:], block) for r in range(R)])
         entry["nll_gap_vs_own"] = {"recordings": em.spread(gap_rec), "blocks": em.spread(gap_blk)}
     return entry
+
+
+def tempo_by_recording(rows: list[dict], periods: list, seeds: int) -> list[dict]:
+    """Tempo following per recording (rows: motion_measures' of recording r, seed s at r * seeds + s):
+    [{tempo_bpm (None without a tempo), and per seed rhythm_hz, tempo_ratio, tempo_ratio_distance,
+    tempo_follows}], in the order of the report's settings.recordings."""
+    out = []
+    for r, period in enumerate(periods):
+        mine = rows[r * seeds:(r + 1) * seeds]
+        out.append({"tempo_bpm": 60.0 / period if period else None,
+                    **{k: [row[k] for row in mine] for k in TEMPO_KEYS[:4]}})
+    return out

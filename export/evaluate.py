@@ -13,7 +13,9 @@ Writes REPORT_DIR/report.json (every number), report.md (tables, findings, pictu
 figure3_COND.png (hand and toe trajectories and keyframes: recording, follow, generate),
 measures.png (bar chart across conditions), stability.png and, when the training metrics are
 found, learning_curves.png. The measures are defined in export/eval_measures.py; the couplings use
-export/measures.py, the same code that measured the dataset's true couplings.
+export/measures.py, the same code that measured the dataset's true couplings; tempo following (the
+dance's dominant rhythm against the song's tempo, the time to follow a tempo change) is
+export/tempo_following.py (docs/datasets.md, "Tempo following in `dancer evaluate`").
 
 This module is the command and the experiment's outline; its parts: export/eval_conditions.py (what
 each recording hears), export/eval_rollout.py (the batched rollouts), export/eval_scores.py (the
@@ -35,7 +37,7 @@ from engine.errors import UsageError
 from engine.normalise import pose_to_unit
 from export import eval_measures as em
 from export.eval_conditions import (BEAT_PC_MIN, CONDITIONS, beat_periods, condition_features, condition_stimuli,
-                                    music_beats)
+                                    music_beats, stimulus_tempo_changes)
 from export.eval_pictures import draw_pictures
 from export.eval_report import findings, headline, jsonable, read_training_metrics, report_markdown
 from export.eval_rollout import rollout_conditions, stability_run
@@ -129,13 +131,16 @@ def score(model, dataset, test, run: dict, motions: dict, mean_m: np.ndarray, re
     stimulus = condition_stimuli(test, unseen_from["unseen"])  # whose tempo gives the beats
     beats = {c: [music_beats(dataset, stimulus[c][r], feats[c][r]) for r in range(R)] for c in CONDITIONS}
     periods = beat_periods(dataset, stimulus)
+    changes = stimulus_tempo_changes(dataset, stimulus)
     couplings = dataset_couplings(dataset)
     log_jac = em.log_jacobian_m(model.pose_min, model.pose_max)
     span_m = np.maximum(model.pose_max - model.pose_min, 1e-3)
     # The real recordings: the reference every generated figure is read against.
     train = dataset.split("train")
-    reference = reference_measures(real, feats["own"], beats["own"], periods["own"], couplings, prime, train)
-    results = condition_scores(run, motions, mean_m, real, feats, beats, periods, couplings, prime, start, log_jac)
+    reference = reference_measures(real, feats["own"], beats["own"], periods["own"], couplings, prime, train,
+                                   changes["own"])
+    results = condition_scores(run, motions, mean_m, real, feats, beats, periods, couplings, prime, start, log_jac,
+                               changes)
     train_units = [pose_to_unit(r.motion.reshape(-1, POSE_DIM), model.pose_min, model.pose_max) for r in train]
     baselines = trivial_baselines(train_units or list(units), units, start, log_jac, span_m) if R else {}
     return {"couplings": couplings, "reference": reference, "conditions": results, "baselines": baselines,
@@ -158,11 +163,25 @@ def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seco
                                     "d = distance to the nearest local minimum of the smoothed mean joint speed",
                                     "sigma_s": em.BEAT_SIGMA_S, "smooth_s": em.BEAT_SMOOTH_S,
                                     "music_beats": f"tempo grid where pulse clarity >= {BEAT_PC_MIN}"},
+                     "tempo_following": tempo_settings(),
                      "fid_k": {"window_s": em.KINETIC_WINDOW_S, "hop_s": em.KINETIC_HOP_S,
                                "features": "per joint: mean horizontal KE, mean vertical KE, mean |a| (66)"},
                      "nll_units": "nats per frame, summed over 66 normalised coordinates; nll_m adds sum(log span_m)",
                      "log_jacobian_m": log_jac},
     }
+
+
+def tempo_settings() -> dict:
+    """report.json's settings.tempo_following: how the tempo measures are defined (export/tempo_following.py)."""
+    from export import tempo_following as tf
+
+    return {"definition": "dominant rhythm = peak of the spectrum of the mean joint speed (relative to its "
+                          f"{tf.LEVEL_WINDOW_S:g} s moving mean) in {tf.RHYTHM_BAND_HZ[0]:g}-{tf.RHYTHM_BAND_HZ[1]:g} Hz; "
+                          "follows = within the tolerance of a simple ratio of the beat frequency (tempo / 60)",
+            "simple_ratios": list(tf.SIMPLE_RATIOS), "tolerance": tf.FOLLOW_TOLERANCE,
+            "follow_window_s": tf.FOLLOW_WINDOW_S, "follow_hop_s": tf.FOLLOW_HOP_S,
+            "tempo": "the stimulus's tempo_bpm (manifest stimuli, else engine.music.STIMULI); changes from its "
+                     "tempo_segments"}
 
 
 def write_report(report: dict, out: Path, model, model_path: Path, metrics_path: str | None, real: np.ndarray,

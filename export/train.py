@@ -7,6 +7,11 @@ their checks and main(); the run itself is export/train_loop.py.
                  (fine-tune: the checkpoint's weights, config and normalisation; a fresh optimiser)
     torchrun --nproc-per-node N -m engine.cli train --data DIR ...   (the same command, distributed)
 
+Before its first update it prints its plan (export/train_plan.py): the teacher-forced run's epochs
+(or its share of --max-minutes), each free-run stage's epochs, and an estimate of the whole time
+from a few updates timed on this machine; one progress bar with its ETA then covers the whole
+command, stages included.
+
 Writes RUN_DIR/best.pt (lowest validation NLL), last.pt (end of the latest epoch; --resume continues
 from it), metrics.csv (epoch, train_nll, val_nll, val_nll_shuffled_audio, val_gen_hand_flux_r, seconds)
 and learning_curve.png (export/checkpoint.py, export/train_metrics.py); with the free-run stages
@@ -90,7 +95,7 @@ from engine.errors import UsageError
 from export.autocondition import parse_auto_condition
 from export.model import PRESETS
 from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, HEAR_OTHER, WARMUP_FRAMES
-from export.free_run_stages import FINAL_NAME, STAGES
+from export.free_run_stages import FINAL_NAME, STAGES, TEACHER_SHARE
 from export.recovery import RECOVERY_FRACTION
 from export.train_loop import train
 
@@ -111,7 +116,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "beat_cos); written into the model's metadata")
     parser.add_argument("--out", required=True, help="run folder for checkpoints, metrics and plots")
     parser.add_argument("--epochs", type=int, default=30,
-                        help="most epochs to run (default 30; 0 with --init: only the free-run stages, on that model)")
+                        help="most epochs of the teacher-forced run (default 30; --patience may stop it sooner); "
+                             "the free-run stages that follow have their own epochs (--free-run-stages; the plan "
+                             "printed at the start lists them); 0 with --init: only the free-run stages, on that model")
     parser.add_argument("--patience", type=int, default=10,
                         help="stop after this many epochs without a better validation NLL (the paper's 10)")
     parser.add_argument("--batch-size", type=int, default=8, help="global batch of sequences (default 8)")
@@ -144,7 +151,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="std of Gaussian noise on input poses, normalised units (default 0.003; 0 with the "
                              "velocity head)")
     parser.add_argument("--max-minutes", type=float, default=None,
-                        help="wall-clock budget; training ends gracefully when it is spent")
+                        help="wall-clock budget of the whole command, the free-run stages included: the "
+                             f"teacher-forced run gets {TEACHER_SHARE * 100:.0f}%% of it when stages follow, the stages the rest "
+                             "by their epochs, and each ends gracefully when its share is spent (default: none)")
     parser.add_argument("--auto-condition", default=None, metavar="GT,GEN",
                         help="auto-conditioning: alternate GT true-input frames with GEN frames fed the model's "
                              "own prediction, e.g. 5,5 (default off)")

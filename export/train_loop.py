@@ -11,11 +11,13 @@ gives the same updates at any world size up to float rounding; rank 0 alone writ
 
 from __future__ import annotations
 
+import copy
 import math
 import os
+import random
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,11 +34,13 @@ from export.checkpoint import load_init, load_resume, log_init_range, run_facts,
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
-from export.free_run_loss import BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms, pool_sounds
+from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms, pool_sounds
 from export.recovery import RECOVERY_FRACTION, add_recovery
 from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
+from export.train_plan import PROBE_UPDATES, OverallProgress, Plan, Timings, make_plan, plan_lines
 
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
+FREE_RUN_PROBE_LEAD_S = 4.0  # seconds of unscored lead in the timed free-run rollout that measures its cost
 
 
 @dataclass
@@ -112,9 +116,11 @@ class Recipe:
     free_run_body: float = BODY_WEIGHT  # the body and range term's weight against the speed term
 
 
-def train(args, feature_names: list[str] | None) -> int:
+def train(args, feature_names: list[str] | None, overall: OverallProgress | None = None) -> int:
     """Run `dancer train` with checked arguments; -> exit status (0, or 1 on a non-finite loss).
-    feature_names: --features as given, None for the default (the checkpoint's with --init/--resume)."""
+    feature_names: --features as given, None for the default (the checkpoint's with --init/--resume).
+    overall: the command's progress bar, when this run is one of its free-run stages; without it
+    the run is the command: it times a few updates, prints the plan and its estimate, and opens the bar."""
     out = Path(args.out)
     if args.resume and not (out / "last.pt").is_file():
         raise UsageError(f"--resume: {out / 'last.pt'} does not exist")
@@ -133,6 +139,7 @@ def train(args, feature_names: list[str] | None) -> int:
     asked_features = feature_names
     feature_names = features_for_run(feature_names, resume_ckpt if resume_ckpt is not None else init_ckpt)
     dataset = _load_dataset_once(args.data, feature_names, rank, world)
+    t_loaded = time.monotonic()  # what follows is what each free-run stage repeats before its first update
     if not dataset.split("val"):
         raise UsageError(f"{dataset.path / MANIFEST_NAME}: no recordings with split 'val'")
     windows = prepare_windows(args, dataset, feature_names, resume_ckpt, init_ckpt, log, world)
@@ -159,15 +166,128 @@ def train(args, feature_names: list[str] | None) -> int:
             f"into {out / 'stages'}, the last one's best written to {out / free_run_stages.FINAL_NAME} "
             "(export/free_run_stages.py; --free-run-stages 0: none)"
             + (f"; --max-minutes {args.max_minutes:g} covers them, {budget_s / 60:.1f} for this run" if args.max_minutes else ""))
-    status = epoch_loop(run, recipe, progress, rows, facts, t_start, budget_s)
-    if world > 1:  # together: a rank that tore its group down while rank 0 still wrote files aborted
-        torch.distributed.barrier()  # ("terminate called without an active exception", 1 run in 8)
-        torch.distributed.destroy_process_group()
-    if status == 0 and stages:  # --epochs 0: the stages alone, on the --init model
-        shortest = min(r.n_frames for r in dataset.split("train"))
-        return free_run_stages.run_stages(args, stages, lambda stage: train(stage, asked_features), log, shortest,
-                                          args.init if args.epochs == 0 else None)
-    return status
+    top = overall is None
+    if top:  # the command itself (not one of its stages): say what it will do, then one bar for all of it
+        plan = command_plan(run, recipe, progress, facts, stages, budget_s, time.monotonic() - t_loaded, log)
+        overall = OverallProgress(plan, run.is_main)
+    try:
+        overall.start(getattr(args, "stage", 0))
+        status = epoch_loop(run, recipe, progress, rows, facts, t_start, budget_s, overall)
+        overall.finish()
+        if world > 1:  # together: a rank that tore its group down while rank 0 still wrote files aborted
+            torch.distributed.barrier()  # ("terminate called without an active exception", 1 run in 8)
+            torch.distributed.destroy_process_group()
+        if status == 0 and stages:  # --epochs 0: the stages alone, on the --init model
+            shortest = min(r.n_frames for r in dataset.split("train"))
+            return free_run_stages.run_stages(args, stages, lambda stage: train(stage, asked_features, overall), log,
+                                              shortest, args.init if args.epochs == 0 else None)
+        return status
+    finally:
+        if top:
+            overall.close()
+
+
+def command_plan(run: Run, recipe: Recipe, progress: Progress, facts: dict, stages: int, budget_s: float,
+                 startup_s: float, log) -> Plan:
+    """Time a few updates (probe_timings), then print the plan of the whole command with its estimate.
+    startup_s: the seconds this run took from its loaded data to here (each stage's start-up)."""
+    timings = replace(probe_timings(run, recipe, progress, facts, with_free_run=stages > 0), startup_s=startup_s)
+    frame_counts = [r.n_frames for r in run.windows.dataset.split("train")]
+    plan = make_plan(run.args, stages, run.args.epochs - progress.epoch, len(run.loader), frame_counts, timings,
+                     budget_s)
+    for line in plan_lines(plan):
+        log(line)
+    return plan
+
+
+def _random_states() -> tuple:
+    """Every random stream a training update may draw from (put back after probe_timings)."""
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
+    return torch.get_rng_state(), cuda, np.random.get_state(), random.getstate()
+
+
+def _restore_random_states(states: tuple) -> None:
+    cpu, cuda, np_state, py_state = states
+    torch.set_rng_state(cpu)
+    if cuda is not None:
+        torch.cuda.set_rng_state_all(cuda)
+    np.random.set_state(np_state)
+    random.setstate(py_state)
+
+
+def _timed(fn, repeats: int) -> float:
+    """Seconds per call of fn, after one untimed call."""
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t0) / repeats
+
+
+def probe_timings(run: Run, recipe: Recipe, progress: Progress, facts: dict, with_free_run: bool) -> Timings:
+    """Time this run's update, a free-run rollout (with_free_run) and an epoch's end on a copy of the
+    model and optimiser, the random streams put back after: the run that follows is the run it
+    would have been without the probe, update for update."""
+    states = _random_states()
+    try:
+        model = copy.deepcopy(run.model)
+        probe = replace(run, model=model, net=AutoconditionedRollout(model), optimizer=make_optimizer(run.args, model))
+        probe_recipe = replace(recipe, free_run_pool=copy.deepcopy(recipe.free_run_pool))
+        x, y = (t.to(run.device) for t in next(iter(run.loader)))
+
+        def one_update():
+            update(probe, probe_recipe, progress.step, x, y)
+            probe.optimizer.step()
+
+        update_s = _timed(one_update, PROBE_UPDATES)
+        lead_s, scored_s, fixed_s = _free_run_cost_s(probe, facts) if with_free_run else (0.0, 0.0, 0.0)
+        epoch_end_s = _timed(lambda: _epoch_end_work(probe), 1)
+        return Timings(update_s, run.args.seq_len, lead_s, scored_s, fixed_s, epoch_end_s)
+    finally:
+        _restore_random_states(states)
+
+
+def _free_run_cost_s(probe: Run, facts: dict) -> tuple[float, float, float]:
+    """A free-run rollout's cost with its backward pass, for the run's batch of dancers
+    (export/free_run_loss.py's pool) -> (seconds per unscored lead frame (no gradient), per scored
+    frame, per update besides the frames), each rollout timed twice: one second scored, then
+    FREE_RUN_PROBE_LEAD_S more unscored before it, then two seconds scored."""
+    w = probe.windows
+    span = normalise.pose_span(w.norms.pose_min, w.norms.pose_max)
+    score = FreeRunScore(span, w.norms.pose_min, facts["body_range"]["lo"], facts["body_range"]["hi"], probe.device)
+    pool = FreeRunPool([w.norms.frames(r.motion, r.features) for r in w.dataset.split("train")],
+                       probe.args.batch_size // probe.world, 1.0, probe.device)
+
+    def rollout(lead: int, frames: int):
+        probe.optimizer.zero_grad(set_to_none=True)
+        speed, body = pool.terms(probe.model, score, frames, lead)
+        (speed + body).backward()
+
+    lead = round(FREE_RUN_PROBE_LEAD_S * FPS)
+    base_s = _timed(lambda: rollout(0, BLOCK_FRAMES), 2)
+    lead_s = max(_timed(lambda: rollout(lead, BLOCK_FRAMES), 2) - base_s, 0.0) / lead
+    scored_s = max(_timed(lambda: rollout(0, 2 * BLOCK_FRAMES), 2) - base_s, 0.0) / BLOCK_FRAMES
+    return lead_s, scored_s, max(base_s - scored_s * BLOCK_FRAMES, 0.0)
+
+
+def _epoch_end_work(probe: Run) -> None:
+    """What end_epoch does: both validation NLLs, the closed-loop check and (into a scratch folder)
+    the two checkpoints and the learning curve."""
+    import tempfile
+
+    w, a = probe.windows, probe.args
+    for data in (w.val_set, w.val_shuffled):
+        validation_nll(probe.model, data, a.batch_size, probe.rank, probe.world, probe.device)
+    if not probe.is_main:
+        return
+    closed_loop.epoch_check(probe.model, w.dataset.split("val"), w.norms, probe.device,
+                            closed_loop.hand_flux_lag_s(w.dataset.manifest))
+    row = {"epoch": 1, "train_nll": 0.0, "val_nll": 0.0, "val_nll_shuffled_audio": 0.0}
+    with tempfile.TemporaryDirectory() as scratch:
+        for name in ("best.pt", "last.pt"):
+            save_checkpoint({"model": probe.model.state_dict(), "optimizer": probe.optimizer.state_dict()},
+                            Path(scratch) / name)
+        plot_learning_curve([row], Path(scratch) / "learning_curve.png")
 
 
 def features_for_run(asked: list[str] | None, source: dict | None) -> list[str]:
@@ -363,19 +483,21 @@ def _free_run_source(minutes: float, frames_per_update: int, hear: float) -> str
 # --- the loop ------------------------------------------------------------------------------------
 
 def epoch_loop(run: Run, recipe: Recipe, progress: Progress, rows: list[dict], facts: dict, t_start: float,
-               budget_s: float = math.inf) -> int:
-    """Epochs until --epochs, --patience or budget_s seconds since t_start end the run; -> exit status."""
+               budget_s: float, overall: OverallProgress) -> int:
+    """Epochs until --epochs, --patience or budget_s seconds since t_start end the run; -> exit status.
+    overall: the command's progress bar, moved on after each update and each epoch's end."""
     args = run.args
     status, out_of_time = 0, False
     while progress.epoch < args.epochs and progress.bad_epochs < args.patience and not out_of_time:
         t_epoch = time.monotonic()
-        status, out_of_time, loss_sum, frame_sum = train_epoch(run, recipe, progress, t_start, budget_s)
+        status, out_of_time, loss_sum, frame_sum = train_epoch(run, recipe, progress, t_start, budget_s, overall)
         if status:
             break
         progress.epoch += 1
         status = end_epoch(run, progress, rows, facts, loss_sum / max(frame_sum, 1.0), t_epoch)
         if status:
             break
+        overall.epoch_done()
     if run.is_main and status == 0 and args.epochs > 0:
         why = ("time budget spent" if out_of_time else
                f"no improvement for {args.patience} epochs" if progress.bad_epochs >= args.patience else "epochs done")
@@ -386,36 +508,28 @@ def epoch_loop(run: Run, recipe: Recipe, progress: Progress, rows: list[dict], f
     return status
 
 
-def train_epoch(run: Run, recipe: Recipe, progress: Progress, t_start: float,
-                budget_s: float) -> tuple[int, bool, float, float]:
+def train_epoch(run: Run, recipe: Recipe, progress: Progress, t_start: float, budget_s: float,
+                overall: OverallProgress) -> tuple[int, bool, float, float]:
     """One pass over the training windows -> (status, out of time, summed NLL, summed frames), the
     sums over every rank. Status 1: a non-finite loss or gradient (nothing is stepped for it). Out
     of time: budget_s seconds since t_start are spent (the epoch ends after this update)."""
-    from tqdm import tqdm
-
     args = run.args
     run.sampler.set_epoch(progress.epoch)
     for group in run.optimizer.param_groups:  # a function of the epoch alone, so --resume reproduces it
         group["lr"] = args.lr * args.lr_decay ** progress.epoch
     loss_sum, frame_sum = 0.0, 0.0
-    bar = tqdm(run.loader, desc=f"epoch {progress.epoch + 1}/{args.epochs}", unit="batch", disable=not run.is_main,
-               leave=False, dynamic_ncols=True)
-    for x, y in bar:
+    for x, y in run.loader:
         g_loss, g_frames, g_bad = update(run, recipe, progress.step, x.to(run.device), y.to(run.device))
         if not math.isfinite(g_loss) or g_bad:
-            bar.close()
             print(f"dancer train: error: non-finite loss at epoch {progress.epoch + 1}, step {progress.step + 1} "
                   f"(try a lower --lr); kept the last good checkpoint in {run.out}", file=sys.stderr)
             return 1, False, loss_sum, frame_sum
         run.optimizer.step()
         progress.step += 1
         loss_sum, frame_sum = loss_sum + g_loss, frame_sum + g_frames
-        if run.is_main:
-            bar.set_postfix(nll=f"{g_loss / g_frames:.2f}", refresh=False)
+        overall.update_done(progress.epoch + 1, args.epochs, g_loss / g_frames)
         if time.monotonic() - t_start > budget_s:
-            bar.close()
             return 0, True, loss_sum, frame_sum
-    bar.close()
     return 0, False, loss_sum, frame_sum
 
 

@@ -76,9 +76,8 @@ def drums(bpm: float, seconds: float, fs: int = FS, seed: int = 0, start_s: floa
 def tracked_beats(fields: dict) -> np.ndarray:
     """Beat times (s) the tracker reports: where the phase wraps from ~2 pi to ~0 between outputs,
     interpolated back with the tracked tempo. fields: extract_all(..., beat=True)."""
-    ph, t, bpm = fields["beat_phase"], fields["t"], fields["beat_bpm"]
-    wraps = np.where(ph[1:] < ph[:-1] - np.pi)[0] + 1
-    return t[wraps] - ph[wraps] / (2 * np.pi) * 60.0 / bpm[wraps]
+    from engine.features.beat import beat_times
+    return beat_times(fields["t"], fields["beat_phase"], fields["beat_bpm"])
 
 
 def f_measure(est: np.ndarray, ref: np.ndarray, tol_s: float = 0.07) -> float:

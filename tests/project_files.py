@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent  # the repository root
 TEXT_SUFFIXES = {".py", ".md", ".sh", ".toml", ".txt", ".html", ".in", ".cfg", ".pd", ".service", ".json", ".csv", ""}
-IGNORED_DIRS = {".git", ".venv", "build", "data", "runs", "__pycache__", ".numba_cache", ".pytest_cache",
+IGNORED_DIRS = {".git", ".venv", ".cache", "build", "data", "runs", "__pycache__", ".numba_cache", ".pytest_cache",
                 ".benchmarks", "demo-out"}
 
 

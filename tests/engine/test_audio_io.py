@@ -44,7 +44,7 @@ def test_unusable_files_raise_a_usage_error_naming_the_file(tmp_path, kind):
 
 
 def run_cli(*args):
-    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"))
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache")))
     return subprocess.run([DANCER, "features", *map(str, args)], capture_output=True, text=True, env=env, timeout=120)
 
 

@@ -117,8 +117,22 @@ def test_step_reuses_its_output_buffers(random_model_path):
 
 
 def test_options_threads_and_spinning_are_accepted(random_model_path):
+    """threads, spin and optimise reach onnxruntime's session, and the model steps the same numbers."""
+    import onnxruntime as ort
     model = DancerModel(random_model_path, threads=2, spin=True, optimise=False)
-    assert model.step(np.zeros((1, 69), np.float32))[1].shape == (1, 3, 66)
+    opts = model.session.get_session_options()
+    assert opts.intra_op_num_threads == 2 and model.threads == 2
+    assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "1"
+    assert opts.graph_optimization_level == ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    plain = DancerModel(random_model_path)
+    opts = plain.session.get_session_options()
+    assert opts.intra_op_num_threads == 1 and opts.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert opts.graph_optimization_level == ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    frame = np.full((1, 69), 0.5, np.float32)
+    for _ in range(3):  # the state carries on alike
+        got, want = model.step(frame), plain.step(frame)
+        for g, w in zip(got, want):
+            np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-5)
 
 
 def test_engine_model_and_sampler_never_import_torch(random_model_path):

@@ -13,8 +13,8 @@ from project_files import ROOT
 GOLDEN = str(ROOT / "tests" / "data" / "features_golden.npz")
 
 
-def stream(x, sizes, fs=FS, beat=False):
-    s = F.FeatureStream(fs, beat=beat)
+def stream(x, sizes, fs=FS, beat=False, names=None):
+    s = F.FeatureStream(fs, beat=beat, names=names)
     out, p, i = [], 0, 0
     while p < len(x):
         k = int(sizes[i % len(sizes)])
@@ -39,6 +39,18 @@ def test_stream_equals_batch_for_any_block_size(signal, sizes, beat):
     assert np.array_equal(got, want)
 
 
+@pytest.mark.parametrize("fs", [FS, 48_000])
+@pytest.mark.parametrize("sizes", [[1], [7, 13, 101, 997, 1, 2], [1470], [30000]], ids=["1", "primes", "1470", "big"])
+def test_every_feature_stream_equals_batch(sizes, fs):
+    """All seven features (the beat tracker and the quick ones too), any chunking, 44.1 and 48 kHz."""
+    x = noise(4.0, fs=fs, std=0.05, seed=9) + clicks(130, 4.0, fs=fs)
+    got, s = stream(x, sizes, fs=fs, names=F.ALL_FEATURE_NAMES)
+    want = F.extract(x, fs, names=F.ALL_FEATURE_NAMES)
+    assert want.shape[1] == len(F.ALL_FEATURE_NAMES) == 7
+    assert np.array_equal(got, want)
+    assert np.array_equal(want[:, :5], F.extract(x, fs, beat=True))  # asking for more changes nothing
+
+
 @pytest.mark.parametrize("beat", [False, True], ids=["3", "beat"])
 def test_stream_equals_batch_one_sample_at_a_time(beat):
     x = clicks(120, 2.0) + noise(2.0, std=0.05, seed=4)
@@ -58,8 +70,8 @@ def test_stream_equals_batch_for_random_blocks_at_48k(beat):
 def test_beat_leaves_the_three_features_bitwise_unchanged(signal):
     five = F.extract(signal, FS, beat=True)
     assert np.array_equal(five[:, :3], F.extract(signal, FS))
-    assert F.FeatureStream(FS, beat=True).names == F.ALL_FEATURE_NAMES
-    assert F.ALL_FEATURE_NAMES == ("pulse_clarity", "flux_low", "flux_high", "beat_sin", "beat_cos")
+    assert F.FeatureStream(FS, beat=True).names == ("pulse_clarity", "flux_low", "flux_high", "beat_sin", "beat_cos")
+    assert F.ALL_FEATURE_NAMES == F.FeatureStream(FS, beat=True).names + ("onset", "loudness")
     fields = F.extract_all(signal, FS, beat=True)
     assert np.array_equal(fields["beat_sin"], five[:, 3]) and np.array_equal(fields["beat_cos"], five[:, 4])
     assert np.all(np.isfinite(five)) and np.abs(five[:, 3:]).max() <= 1.0
@@ -163,3 +175,22 @@ def test_golden_values_regression():
 
 if __name__ == "__main__":  # python tests/engine/test_features_stream.py regenerates the golden file
     np.savez(GOLDEN, **{n: F.extract(x, 48_000 if n.endswith("48k") else FS) for n, x in golden_signals().items()})
+
+
+def test_an_edited_kernel_file_drops_the_cached_kernels_that_compiled_it_in():
+    """numba checks a cached function against its own file only; stream.advance compiles in beat.py's
+    kernels, so the package keeps its sources' hash beside the cache and flushes when it changes."""
+    from pathlib import Path
+
+    from engine.features import stream
+    folder = getattr(getattr(stream.advance, "_cache", None), "_cache_path", None)
+    if folder is None:
+        pytest.skip("numba caching is off")
+    marker = Path(folder) / "engine.features.stream.advance.sources"
+    assert stream.drop_stale_kernels() is False  # nothing changed since the import
+    marker.write_text("the hash of an older beat.py")
+    assert stream.drop_stale_kernels() is True
+    assert marker.read_text() != "the hash of an older beat.py"
+    assert stream.drop_stale_kernels() is False
+    x = clicks(120, 2.0)
+    assert np.array_equal(stream.FeatureStream(FS, beat=True).push(x), F.extract(x, FS, beat=True))

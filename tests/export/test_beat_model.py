@@ -15,7 +15,8 @@ from cli_helpers import DANCER, ENV, free_port  # noqa: E402
 from engine import features as F  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402
 
-FIVE = ",".join(F.ALL_FEATURE_NAMES)
+FIVE_NAMES = F.FEATURE_NAMES + F.BEAT_FEATURE_NAMES  # the beat model's five features
+FIVE = ",".join(FIVE_NAMES)
 
 
 @pytest.fixture(scope="module")
@@ -36,15 +37,15 @@ def test_five_feature_model_trains_and_exports_its_feature_list(beat_run):
 
     root, out, onnx_path = beat_run
     ckpt = torch.load(out / "best.pt", map_location="cpu", weights_only=True)
-    assert ckpt["features"] == list(F.ALL_FEATURE_NAMES)
+    assert ckpt["features"] == list(FIVE_NAMES)
     assert ckpt["config"]["n_inputs"] == 66 + 5
     norm = {n["name"]: n for n in ckpt["feature_norm"]}
-    assert [n["name"] for n in ckpt["feature_norm"]] == list(F.ALL_FEATURE_NAMES)
+    assert [n["name"] for n in ckpt["feature_norm"]] == list(FIVE_NAMES)
     assert norm["beat_sin"] == {"name": "beat_sin", "kind": "clip", "lo": -1.0, "hi": 1.0}
     assert norm["beat_cos"]["kind"] == "clip" and norm["flux_low"]["kind"] == "log10_zscore"
     assert np.asarray(ckpt["prime"]["features"]).shape[1] == 5
     model = DancerModel(onnx_path)
-    assert model.features == list(F.ALL_FEATURE_NAMES) and model.n_features == 5
+    assert model.features == list(FIVE_NAMES) and model.n_features == 5
 
 
 def test_feature_caches_of_3_and_5_features_do_not_collide(beat_run):
@@ -52,18 +53,18 @@ def test_feature_caches_of_3_and_5_features_do_not_collide(beat_run):
     from export.dataset import load_dataset
 
     root, _, _ = beat_run
-    five = load_dataset(root, features=F.ALL_FEATURE_NAMES)
+    five = load_dataset(root, features=FIVE_NAMES)
     three = load_dataset(root)
     rec5, rec3 = five.recordings[0], three.recordings[0]
     assert rec5.features.shape == (150, 5) and rec3.features.shape == (150, 3)
     cached = sorted(p.name for p in (root / "features").glob(f"{rec3.id}*.npy"))
-    assert cached == [f"{rec3.id}.npy", f"{rec3.id}.{'+'.join(F.ALL_FEATURE_NAMES)}.npy"]
-    key = json.loads((root / "features" / f"{rec3.id}.{'+'.join(F.ALL_FEATURE_NAMES)}.json").read_text())
-    assert key["features"] == list(F.ALL_FEATURE_NAMES)
+    assert cached == [f"{rec3.id}.npy", f"{rec3.id}.{'+'.join(FIVE_NAMES)}.npy"]
+    key = json.loads((root / "features" / f"{rec3.id}.{'+'.join(FIVE_NAMES)}.json").read_text())
+    assert key["features"] == list(FIVE_NAMES)
     audio, sr = load_audio(rec3.audio_path)  # computed by the engine's own code, both sets
     assert np.array_equal(rec5.features, F.align_to_frames(F.extract(audio, sr, beat=True), 150))
     assert np.array_equal(rec3.features, rec5.features[:, :3])
-    assert np.array_equal(load_dataset(root, features=F.ALL_FEATURE_NAMES).recordings[0].features, rec5.features)
+    assert np.array_equal(load_dataset(root, features=FIVE_NAMES).recordings[0].features, rec5.features)
 
 
 def test_engine_runs_the_five_feature_model_on_audio(beat_run, tmp_path):
@@ -127,14 +128,14 @@ def test_fine_tuning_starts_from_an_exported_five_feature_model(beat_run, tmp_pa
 
     root, out, onnx_path = beat_run
     rebuilt = checkpoint_from_onnx(onnx_path)
-    assert rebuilt["config"]["n_inputs"] == 66 + 5 and rebuilt["features"] == list(F.ALL_FEATURE_NAMES)
+    assert rebuilt["config"]["n_inputs"] == 66 + 5 and rebuilt["features"] == list(FIVE_NAMES)
     trained = torch.load(out / "best.pt", map_location="cpu", weights_only=True)["model"]
     for k, v in trained.items():
         torch.testing.assert_close(rebuilt["model"][k].float(), v.float(), atol=1e-6, rtol=0)
     capsys.readouterr()
     assert train_run(root, tmp_path / "ft", "--epochs", "1", "--init", str(onnx_path)) == 0
     assert "fine-tuning" in capsys.readouterr().out
-    assert torch.load(tmp_path / "ft/best.pt", weights_only=True)["features"] == list(F.ALL_FEATURE_NAMES)
+    assert torch.load(tmp_path / "ft/best.pt", weights_only=True)["features"] == list(FIVE_NAMES)
     assert train_run(root, tmp_path / "ft2", "--epochs", "1", "--init", str(onnx_path), "--features", FIVE) == 0
     three = ",".join(F.FEATURE_NAMES)
     assert train_run(root, tmp_path / "ft3", "--epochs", "1", "--init", str(onnx_path), "--features", three) == 2
@@ -160,7 +161,7 @@ def test_refit_body_range_writes_the_training_mean_shape_and_keeps_the_weights(b
     before = onnx.load(str(model_path)).graph.initializer
     assert refit_main([str(model_path), str(root)]) == 0
     model = DancerModel(model_path)
-    train = load_dataset(root, features=F.ALL_FEATURE_NAMES).split("train")
+    train = load_dataset(root, features=FIVE_NAMES).split("train")
     want = fit_body_range(np.concatenate([r.motion.reshape(-1, 66) for r in train]))
     np.testing.assert_allclose(model.body_range["mean_shape"], want["mean_shape"])
     np.testing.assert_allclose(model_steer(model).mean_shape.ravel(), want["mean_shape"])

@@ -49,9 +49,17 @@ def test_tsv_long_gap_is_reported_or_filled_linearly(tmp_path):
     _write_tsv(tmp_path / "gap.tsv", m, 240, gaps=[(INDEX["r_knee"], 100, 300)])  # 0.83 s
     with pytest.raises(UsageError, match=r"gap.tsv.*r_knee.*0\.83 s gap"):
         data.load_motion(tmp_path / "gap.tsv")
-    with pytest.warns(UserWarning):
-        got = data.load_motion(tmp_path / "gap.tsv", long_gaps="linear")
-    assert np.isfinite(got).all()
+    with pytest.warns(UserWarning, match=r"r_knee.*0\.83 s gap filled linearly"):
+        got = data.load_motion(tmp_path / "gap.tsv", fps=240, long_gaps="linear")  # 240 Hz: no resampling
+    # the knee across the gap: the straight line (in world space) between the frames either side
+    k = INDEX["r_knee"]
+    world = m.copy()
+    w = (np.arange(100, 300) - 99) / (300 - 99)
+    world[100:300, k] = (1 - w)[:, None] * m[99, k] + w[:, None] * m[300, k]
+    want = world - world[:, INDEX["root"]][:, None]
+    assert got.shape == (480, 22, 3)
+    np.testing.assert_allclose(got[90:310, k], want[90:310, k], atol=2e-6)  # the file's 0.001 mm
+    np.testing.assert_allclose(got, want, atol=2e-6)  # and every other joint untouched
 
 
 def test_spline_fill_recovers_a_smooth_signal():

@@ -13,6 +13,7 @@ import torch
 
 from engine import cli
 from export.dataset import load_dataset
+from project_files import ROOT
 from tiny_dataset import FAST_TRAIN_ARGS, read_metrics as _metrics, train_run as _train, write_tiny_dataset
 
 VENV_BIN = Path(sys.executable).parent
@@ -33,7 +34,7 @@ def _load(path: Path) -> dict:
 
 
 def _run_cli(*args, env_extra=None):
-    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", "/work/main/.numba_cache"),
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache")),
                OMP_NUM_THREADS="1", **(env_extra or {}))
     return subprocess.run(list(args), capture_output=True, text=True, env=env, timeout=120)
 

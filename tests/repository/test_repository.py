@@ -21,7 +21,7 @@ NAMED = re.compile(r"docs/([A-Za-z0-9_.-]+\.md),? \"([^\"]+)\"")
 
 def test_the_project_files_are_found():
     names = {p.relative_to(ROOT).as_posix() for p in text_files()}
-    assert {"README.md", "pyproject.toml", "engine/features.py", "docs/contract.md"} <= names
+    assert {"README.md", "pyproject.toml", "engine/features/stream.py", "docs/contract.md"} <= names
 
 
 def test_nothing_points_outside_the_repository():

@@ -20,12 +20,18 @@ NO_TORCH = ("import sys\nclass _NoTorch:\n    def find_spec(self, name, path=Non
             "sys.meta_path.insert(0, _NoTorch())\n")
 
 
+LOAD = {}  # this process's 1-minute load average just before and just after the bench ran
+PERIOD_MS = 1000 / 30
+
+
 @pytest.fixture(scope="module")
 def bench_json(random_model_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", ".numba_cache"))
+    LOAD["before"] = os.getloadavg()[0]
     out = subprocess.run([sys.executable, "-m", "engine.cli", "bench", "--model", str(random_model_path),
                           "--seconds", str(SECONDS), "--dancers", "2", "--prewarm-ms", "3", "--json"],
                          capture_output=True, text=True, env=env, timeout=120)
+    LOAD["after"] = os.getloadavg()[0]
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -33,16 +39,32 @@ def bench_json(random_model_path):
 def test_bench_json_has_finite_ms_figures_for_every_pass(bench_json):
     fig = bench_json
     ms = {k: v for k, v in fig.items() if k.endswith("_ms") and k != "prewarm_ms"}
-    assert all(isinstance(v, float) and math.isfinite(v) and v >= 0 for v in ms.values()), ms
+    assert all(isinstance(v, float) and math.isfinite(v) for v in ms.values()), ms
     for tag in ("", "b2b_", "noprewarm_", "torch_"):  # torch is installed here: the baseline ran
         for part in ("frame",) + PARTS:
-            for stat in ("p50", "p99", "max", "mean"):
-                assert f"{tag}{part}_{stat}_ms" in fig
-    for key in ("emit_dev_p99_ms", "wake_dev_p99_ms", "torch_emit_dev_p99_ms"):
-        assert key in fig
+            p50, p99, top, mean = (fig[f"{tag}{part}_{stat}_ms"] for stat in ("p50", "p99", "max", "mean"))
+            # measured times of real work: positive, ordered as percentiles are, the mean below the worst
+            assert 0 < p50 <= p99 <= top and 0 < mean <= top, (tag, part, p50, p99, top, mean)
+        if tag != "b2b_":  # the paced passes: lateness after the 30 Hz grid, within one period
+            for dev in ("wake_dev", "emit_dev"):
+                p50, p99, top = (fig[f"{tag}{dev}_{stat}_ms"] for stat in ("p50", "p99", "max"))
+                assert 0 <= p50 <= p99 <= top < PERIOD_MS, (tag, dev, p50, p99, top)
+            # a frame is sent after it starts: emission lateness is at least the wake lateness plus compute
+            assert fig[f"{tag}emit_dev_p50_ms"] > fig[f"{tag}wake_dev_p50_ms"]
+            assert isinstance(fig[f"{tag}overruns"], int) and 0 <= fig[f"{tag}overruns"] <= fig["frames"]
     assert fig["frames"] == round(SECONDS * 30) and fig["dancers"] == 2
-    assert math.isfinite(fig["torch_over_onnx_frame_p99"]) and fig["torch_over_onnx_frame_p99"] > 0
-    assert fig["load_avg_1m_before"] >= 0 and isinstance(fig["overruns"], int)
+    assert fig["torch_over_onnx_frame_p99"] == pytest.approx(fig["torch_frame_p99_ms"] / fig["frame_p99_ms"])
+    # this machine's 1-minute load average, read by the child as it started and as it finished: the
+    # kernel moves it by at most ~8 % of the run-queue length per 5 s tick, so it stays near ours
+    for when in ("before", "after"):
+        assert abs(fig[f"load_avg_1m_{when}"] - LOAD[when]) <= max(0.5, 0.3 * LOAD[when]), (when, fig, LOAD)
+
+
+@pytest.mark.timing
+def test_bench_paced_passes_keep_the_30hz_deadlines(bench_json):
+    """Two small-model dancers need well under 1 ms of the 33 ms period: at most 1 frame in 10 overruns."""
+    for tag in ("", "noprewarm_", "torch_"):
+        assert bench_json[f"{tag}overruns"] <= bench_json["frames"] // 10, (tag, bench_json[f"{tag}overruns"])
 
 
 @pytest.mark.parametrize("tag", ["", "b2b_", "noprewarm_", "torch_"])

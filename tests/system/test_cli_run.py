@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import signal
 import subprocess
 import time
@@ -14,8 +13,14 @@ import soundfile as sf
 from engine.skeleton import JOINTS
 from cli_helpers import DANCER, ENV, free_port, no_gc_pauses  # noqa: E402
 
-pyliblo3 = pytest.importorskip("pyliblo3")
-needs_oscdump = pytest.mark.skipif(shutil.which("oscdump") is None, reason="liblo-tools (oscdump) not installed")
+from peers import need_module, need_program  # noqa: E402
+
+
+@pytest.fixture()
+def oscdump_and_pyliblo3():
+    """The two independent OSC receivers (only the tests that receive need them, not the bad-input cases)."""
+    need_program("oscdump", "liblo-tools")
+    return need_module("pyliblo3", "pip install 'dancer[dev]'")
 
 
 def parse_oscdump(text: str) -> list[dict]:
@@ -42,7 +47,7 @@ def wav(tmp_path_factory):
 
 
 class LibloReceiver:
-    def __init__(self, port):
+    def __init__(self, pyliblo3, port):
         self.frames = []
         self.server = pyliblo3.ServerThread(port)
         self.server.add_method(None, None, self._on)
@@ -60,12 +65,12 @@ class LibloReceiver:
 
 
 @pytest.mark.timing
-@needs_oscdump
-def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(random_model_path, wav, tmp_path):
+def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(random_model_path, wav, tmp_path,
+                                                                              oscdump_and_pyliblo3):
     dump_port, liblo_port = free_port(), free_port()
     dump_out = open(tmp_path / "dump.txt", "w")
     dump = subprocess.Popen(["oscdump", "-L", str(dump_port)], stdout=dump_out)
-    liblo = LibloReceiver(liblo_port)
+    liblo = LibloReceiver(oscdump_and_pyliblo3, liblo_port)
     record = tmp_path / "rec.npy"
     proc = subprocess.Popen(DANCER + ["run", "--model", str(random_model_path), "--audio", str(wav),
                                       "--osc-out", f"127.0.0.1:{dump_port}", "--osc-out", f"127.0.0.1:{liblo_port}",
@@ -124,8 +129,7 @@ def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(ra
 
 
 @pytest.mark.timing
-@needs_oscdump
-def test_run_on_noise_from_a_toml_config_with_y_up_and_no_joints(random_model_path, tmp_path):
+def test_run_on_noise_from_a_toml_config_with_y_up_and_no_joints(random_model_path, tmp_path, oscdump_and_pyliblo3):
     port = free_port()
     cfg = tmp_path / "run.toml"
     cfg.write_text(f'model = "{random_model_path}"\naudio = "noise"\nosc_out = ["127.0.0.1:{port}"]\n'

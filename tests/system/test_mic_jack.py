@@ -17,7 +17,6 @@ of the same int16 values could differ, and int16 / 32768 is exact in float32).
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import time
 
@@ -27,17 +26,40 @@ import soundfile as sf
 
 from engine import features
 from cli_helpers import stop_process  # noqa: E402
+from peers import need_program  # noqa: E402
 
 JACK_RATE = 48_000
 PLAY_S = 3.0
 
-pytestmark = [pytest.mark.peers,
-              pytest.mark.skipif(shutil.which("jackd") is None, reason="jackd (jackd2) is not installed"),
-              pytest.mark.skipif(shutil.which("aplay") is None, reason="aplay (alsa-utils) is not installed")]
+pytestmark = pytest.mark.peers
+MIN_INTACT_S = 1.0  # with input lost, the stretch before the first loss still compares: at least 1 s of it
+
+
+def intact_stretches(got: np.ndarray, want: np.ndarray, probe: int = 64) -> list[tuple[int, int, int]]:
+    """The capture as the file with samples lost: -> [(capture start, file start, length)], in order,
+    covering all of `got`; an AssertionError if some captured samples are not the file's (corrupted,
+    repeated or out of order) rather than missing."""
+    stretches, i, j = [], 0, 0
+    while i < len(got) and j < len(want):
+        n = min(len(got) - i, len(want) - j)
+        diff = np.flatnonzero(got[i:i + n] != want[j:j + n])
+        length = int(diff[0]) if len(diff) else n
+        stretches.append((i, j, length))
+        i, j = i + length, j + length
+        if i >= len(got) or j >= len(want):
+            break
+        key = got[i:i + probe]  # samples were lost here: where in the rest of the file does it go on?
+        hits = [k for k in np.flatnonzero(want[j + 1:] == key[0]) + j + 1 if np.array_equal(want[k:k + len(key)], key)]
+        assert hits, f"captured samples from {i} on are not in the file after its sample {j}: not a loss"
+        j = int(hits[0])
+    return stretches
 
 
 @pytest.fixture()
 def jack(tmp_path):
+    need_program("jackd", "jackd2")
+    need_program("aplay", "alsa-utils")
+    need_program("jack_lsp", "jackd2")
     env = dict(os.environ, JACK_NO_AUDIO_RESERVATION="1")
     proc = subprocess.Popen(["jackd", "--no-realtime", "-d", "dummy", "-r", str(JACK_RATE), "-p", "1024"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
@@ -90,25 +112,35 @@ def test_mic_capture_through_jack_has_the_files_features(jack, tmp_path):
     nonzero = np.flatnonzero(captured)
     assert len(nonzero), "nothing arrived from aplay"
     start = nonzero[0]
-    got = captured[start:start + len(pcm)]
-    assert len(got) == len(pcm), "capture ended before the file"
     want = pcm.astype(np.float64) / 32768.0
-    if not np.array_equal(got.astype(np.float64), want) and mic.stats["overflows"]:
-        # PortAudio flagged lost input (a starved non-realtime server on a shared CPU drops blocks;
-        # it also flags one harmlessly at start-up): with data really lost there is nothing to compare
-        pytest.skip(f"capture incomplete after {mic.stats['overflows']} reported input overflow(s)")
-    np.testing.assert_array_equal(got.astype(np.float64), want)  # bit-exact capture
+    got = captured[start:start + len(pcm)].astype(np.float64)
+    stretches = intact_stretches(got, want)
+    if len(stretches) == 1:  # nothing lost: the whole file, bit-exact
+        assert stretches[0] == (0, 0, len(pcm)), f"capture ended before the file: {stretches}"
+        length = len(pcm)
+    else:
+        # PortAudio lost input (a starved non-realtime server on a shared CPU drops blocks): each
+        # loss must have been reported, what did arrive is the file's samples in order, bit-exact,
+        # and the stretch before the first loss is compared below
+        reported = mic.stats["overflows"] + mic.stats.get("lost", 0) + mic.stats.get("ring_overflows", 0)
+        assert reported >= 1, f"samples lost without a reported overflow: {stretches[:4]} {mic.stats}"
+        assert len(stretches) - 1 <= reported + 1, (stretches[:8], mic.stats)
+        length = stretches[0][2]
+        assert length >= MIN_INTACT_S * JACK_RATE, f"input lost {length / JACK_RATE:.2f} s into the file: {stretches[:8]}"
+    np.testing.assert_array_equal(got[:length], want[:length])  # bit-exact capture
 
     # the mic's blocks, as the engine pushes them, from the file's first sample on
     stream = features.FeatureStream(mic.sample_rate)
     rows = []
     offsets = np.cumsum([0] + [len(b) for b in blocks])
     for b, o in zip(blocks, offsets[:-1]):
-        lo, hi = max(o, start), min(o + len(b), start + len(pcm))
+        lo, hi = max(o, start), min(o + len(b), start + length)
         if hi > lo:
             rows.append(stream.push(b[lo - o:hi - o]))
     live = np.concatenate(rows)
-    ref = features.extract(sf.read(wav)[0], JACK_RATE)
-    assert live.shape == ref.shape and len(ref) == int(PLAY_S * 30)
+    ref = features.extract(sf.read(wav)[0][:length], JACK_RATE)
+    assert live.shape == ref.shape and len(ref) >= int(MIN_INTACT_S * 30)
+    if length == len(pcm):
+        assert len(ref) == int(PLAY_S * 30)
     np.testing.assert_allclose(live, ref, rtol=0, atol=1e-9)
     assert ref[:, 0].max() > 0.1  # the 2 Hz beat made pulse clarity: a comparison of real features

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import socket
 import subprocess
 import time
@@ -11,14 +10,15 @@ import numpy as np
 import pytest
 
 from engine.osc_out import FrameEncoder
+from peers import need_program
 from project_files import ROOT
 
 PATCH = ROOT / "examples" / "receive.pd"
 
 
 @pytest.mark.peers
-@pytest.mark.skipif(shutil.which("pd") is None, reason="Pure Data (puredata-core) is not installed")
 def test_pd_example_patch_parses_every_frame(tmp_path):
+    need_program("pd", "puredata-core")
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]

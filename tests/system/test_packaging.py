@@ -93,6 +93,7 @@ def test_an_installed_wheel_finds_its_model_outside_a_checkout(built, tmp_path):
     assert sha256(Path(model_path).read_bytes()) == sha256(MODEL.read_bytes())
 
 
+@pytest.mark.slow  # ~32 s: a fresh venv, the wheel installed, a 20 s demo
 def test_dancer_demo_runs_from_an_installed_wheel_in_another_directory(built, tmp_path):
     """An install (not a checkout): `dancer demo` from an unrelated folder dances with the model
     inside the package and writes its pictures there."""

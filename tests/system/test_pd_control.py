@@ -9,7 +9,6 @@ quits. The values Pd set are then read back independently with python-osc.
 from __future__ import annotations
 
 import math
-import shutil
 import socket
 import subprocess
 import time
@@ -19,6 +18,7 @@ import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 from cli_helpers import DANCER, ENV, free_port  # noqa: E402
+from peers import need_program
 from project_files import ROOT
 
 EXAMPLES = ROOT / "examples"
@@ -100,8 +100,9 @@ def parse_status(fields: list[str]) -> tuple:
 
 
 @pytest.mark.peers
-@pytest.mark.skipif(shutil.which("pd") is None, reason="Pure Data (puredata-core) is not installed")
+@pytest.mark.timing  # fps and frame counts over Pd's wall-clock delays
 def test_pd_sets_controls_reads_status_and_errors_and_receives_poses(random_model_path, tmp_path):
+    need_program("pd", "puredata-core")
     control_port, pose_port, frame_port = free_port(), free_port(), free_port()
     control = tmp_path / "control.pd"
     text = (EXAMPLES / "control.pd").read_text()
@@ -151,7 +152,7 @@ def test_pd_sets_controls_reads_status_and_errors_and_receives_poses(random_mode
     statuses = [parse_status(f) for f in pd_lines(pd_err, "dancer-status")]
     assert len(statuses) == 5, pd_err[-1500:]
     for frame, fps, mode, temp, sigma_t, overruns in statuses:
-        assert mode == MODE and overruns >= 0
+        assert mode == MODE
         assert math.isclose(temp, TEMPERATURE, rel_tol=RTOL_PD) and math.isclose(sigma_t, SIGMA_T, rel_tol=RTOL_PD)
     frames = [s[0] for s in statuses]
     # fps is measured over the last 31 frames, so only before the pause is it the 30 Hz rate
@@ -172,6 +173,11 @@ def test_pd_sets_controls_reads_status_and_errors_and_receives_poses(random_mode
     assert after is not None
     assert after[2] == MODE and after[3] == pytest.approx(TEMPERATURE) and after[4] == pytest.approx(SIGMA_T)
     assert after[0] > frames[4]
+    # the overrun count Pd read is the engine's: it never falls, Pd's last is at most what the engine
+    # reports after, and the engine (small model, noise) kept its 30 Hz deadlines: under 1 in 10 missed
+    overruns = [s[5] for s in statuses]
+    assert overruns == sorted(overruns) and overruns[-1] <= after[5], (overruns, after)
+    assert after[5] <= after[0] // 10, after
 
     # the stream as Pd parsed it: full 66-float poses (driver patch) and consecutive frames (receive.pd)
     poses = [[float(v) for v in f] for f in pd_lines(pd_err, "dancer-pose")]

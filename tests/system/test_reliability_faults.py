@@ -8,7 +8,6 @@ Real parts throughout: a JACK dummy server started and stopped by the test, loop
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -26,6 +25,7 @@ from engine.sampler import MixtureSampler
 from engine.sources import DEVICE_STALL_S, NoiseSource
 from cli_helpers import DANCER, FrameReceiver, free_port, start_engine, stop_process  # noqa: E402
 from cli_helpers import ENV as BASE_ENV  # noqa: E402
+from peers import need_program  # noqa: E402
 
 ENV = dict(BASE_ENV, JACK_NO_AUDIO_RESERVATION="1")
 PERIOD_S = 1 / 30
@@ -66,9 +66,8 @@ def _play_noise(tmp_path, seconds: float):
 
 
 @pytest.mark.peers
-@pytest.mark.skipif(shutil.which("jackd") is None or shutil.which("aplay") is None,
-                    reason="jackd (jackd2) and aplay (alsa-utils) are needed")
 @pytest.mark.timing
+@pytest.mark.slow  # ~33 s: the server stopped, restarted and reconnected
 def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_path, tmp_path, no_gc):
     """`dancer run --audio mic` on a JACK dummy server: the server is stopped and started again.
 
@@ -76,6 +75,8 @@ def test_the_microphone_goes_and_comes_back_while_the_frames_go_on(random_model_
     fault, fall to silence while the server is gone, and follow the noise again after it is back,
     in the same process; the log says audio_lost and audio_back; SIGTERM still exits 0.
     """
+    need_program("jackd", "jackd2")
+    need_program("aplay", "alsa-utils")
     server = _jackd()
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))

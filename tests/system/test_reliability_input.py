@@ -6,7 +6,7 @@ error, change nothing that was running, and never put NaN on the wire. CASES_TRI
 cases per kind (printed at the end with -s / -rA).
 
 Already covered elsewhere, not repeated: 8 malformed control messages with their reply texts and
-a 1.5 s in-process flood (test_engine_control.py); NaN / 1e30 / 5-channel / 3-D / string audio
+a 1.5 s in-process flood (tests/system/test_control_port.py); NaN / 1e30 / 5-channel / 3-D / string audio
 blocks (test_engine_loop.py); text, missing, truncated, metadata-less, bad-JSON, missing-key,
 wrong-name, wrong-hidden-size and bad-range models (test_engine_model.py); bad CLI values and an
 unknown config key through `dancer run` (test_cli_run.py).
@@ -282,10 +282,34 @@ def test_bad_config_files_are_one_line_usage_errors(tmp_path, text, needle):
     CASES_TRIED["config: unknown key / wrong type"] += 1
 
 
-def test_zz_report_cases_tried():
-    """Prints the number of cases per kind (visible with -s); the suite ran at least one of each."""
+def _cases_expected(item) -> Counter:
+    """The cases a selected test of this module must have tried, counted from its definition here."""
+    name, params = item.originalname, getattr(getattr(item, "callspec", None), "params", {})
+    if name == "test_malformed_osc_is_answered_and_changes_nothing":
+        return Counter(f"osc: {kind}" for kind, _ in bad_osc_cases())
+    if name == "test_huge_but_valid_settings_keep_the_output_finite":
+        return Counter({"osc: huge valid settings": 5})
+    if name == "test_bad_audio_blocks_keep_the_dance_going":
+        return Counter({"audio: " + params["kind"]: len(AUDIO_SEQUENCES[params["kind"]])})
+    if name == "test_truncated_model_files_are_one_line_model_errors":
+        return Counter({"model: truncated": 1})
+    if name == "test_a_model_of_another_shape_is_a_model_error":
+        import importlib.util
+        return Counter({"model: other shape": 1}) if importlib.util.find_spec("onnx") else Counter()
+    if name == "test_bad_config_files_are_one_line_usage_errors":
+        return Counter({"config: unknown key / wrong type": 1})
+    return Counter()
+
+
+def test_zz_report_cases_tried(request):
+    """Prints the number of cases per kind (visible with -s); every case test selected before this
+    one ran all its cases: the counts per kind are exactly what the tests above define."""
+    selected = [item for item in request.session.items
+                if item.module is request.module and item.originalname != request.node.originalname]
+    expected = sum((_cases_expected(item) for item in selected), Counter())
+    if not expected:
+        pytest.skip("no case test of this module was selected: nothing to report")
     print("\ncases tried per kind:")
     for kind, n in sorted(CASES_TRIED.items()):
         print(f"  {kind}: {n}")
-    if CASES_TRIED:
-        assert all(n > 0 for n in CASES_TRIED.values())
+    assert dict(CASES_TRIED) == dict(expected)

@@ -142,6 +142,7 @@ def _timing(arrivals):
 
 
 @pytest.mark.timing
+@pytest.mark.slow  # 70-80 s: a 60 s flood
 def test_garbage_flood_from_another_process_keeps_every_frame_on_time(random_model_path, no_gc):
     proc, rx, ctl = start_engine(random_model_path, "--sigma-temperature", "1e-4")
     arrivals = []

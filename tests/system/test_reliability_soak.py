@@ -61,6 +61,7 @@ def _opts(model_path, **extra):
     return opts
 
 
+@pytest.mark.slow  # 93-136 s on 2 cores
 def test_accelerated_soak_no_growth_no_nan_still_dancing(random_model_path, tmp_path):
     from engine.recorder import Recorder
     from engine.run import engine_from_options

@@ -7,6 +7,7 @@ import contextlib
 import io
 import json
 import os
+import shutil
 import socket
 import threading
 import time
@@ -26,8 +27,9 @@ from engine.model import DancerModel
 from engine.sampler import MixtureSampler
 from engine.sources import NoiseSource
 from engine.viewer import CLIENT_QUEUE_FRAMES, FRAME_FLOATS, Viewer
+from peers import need_module, need_peer  # noqa: E402
 
-CHROMIUM = "/usr/bin/chromium"
+CHROMIUM = shutil.which("chromium")  # Debian's package (scripts/setup.sh --dev installs it)
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 FPS = 30
@@ -137,6 +139,7 @@ def test_no_client_means_no_work(random_model_path):
         viewer.close()
 
 
+@pytest.mark.timing  # frames counted in 1 s of wall clock
 def test_frames_stream_in_order_to_several_clients(live):
     with contextlib.ExitStack() as stack:
         clients = [stack.enter_context(connect(live.ws_url)) for _ in range(3)]
@@ -246,9 +249,8 @@ def test_control_messages_use_the_osc_checks_and_handlers(live):
 
 @pytest.fixture(scope="module")
 def browser():
-    if not os.path.exists(CHROMIUM):
-        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install 'dancer[dev]'")
+    need_peer("Chromium (chromium on PATH)", CHROMIUM is not None, "apt-get install chromium")
+    sync_api = need_module("playwright.sync_api", "pip install 'dancer[dev]'")
     with sync_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         yield b

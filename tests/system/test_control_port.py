@@ -1,8 +1,10 @@
-"""The control port against a running engine: real model, real loopback sockets, python-osc and oscsend."""
+"""The control port against a running engine: real model, real loopback sockets, python-osc and oscsend.
+
+In tests/system: the `live` engine runs at its 30 Hz clock in a thread, and several tests count
+its frames against the wall clock (marked `timing`)."""
 
 from __future__ import annotations
 
-import shutil
 import socket
 import subprocess
 import threading
@@ -19,6 +21,7 @@ from engine.model import DancerModel
 from engine.osc_out import FrameEncoder, OscSender
 from engine.sampler import MixtureSampler
 from engine.sources import NoiseSource
+from peers import need_program  # noqa: E402
 
 SIGMA_LOW, SIGMA_HIGH = 1e-5, 1e-2  # both keep the random model's draws inside the training range
 
@@ -102,7 +105,21 @@ def _variation(frames):
     return np.abs(np.diff(poses, axis=0)).mean()
 
 
+STALL_S = 0.2  # one frame's listener sleeps this long: 6 deadlines missed, one overrun counted
+
+
+@pytest.mark.timing  # fps over the last second of frames
 def test_status_reply_reports_what_was_set(live):
+    stalled = []
+
+    def stall_once(engine, frame, pose, feats):
+        if not stalled:
+            stalled.append(frame)
+            time.sleep(STALL_S)
+    live.engine.listeners.append(stall_once)
+    assert wait_for(lambda: stalled, timeout=15.0)  # the engine thread may still be starting
+    time.sleep(1.2)  # the stall has left fps's one-second window
+    live.engine.listeners.remove(stall_once)
     live.send("/dancer/temperature", 0.7)
     live.send("/dancer/sigma_temperature", 3e-5)
     live.send("/dancer/mode", "follow")
@@ -112,7 +129,9 @@ def test_status_reply_reports_what_was_set(live):
     assert address == "/dancer/status" and tags == "ifsffi"
     frame, fps, mode, temp, sigma_t, overruns = args
     assert mode == "follow" and temp == pytest.approx(0.7) and sigma_t == pytest.approx(3e-5)
-    assert 25 <= fps <= 35 and frame > 5 and overruns >= 0
+    assert 25 <= fps <= 35 and stalled[0] + 30 < frame <= live.engine.frame
+    # the engine's own overrun count, the stall in it: at least one, and at most what it is now
+    assert 1 <= overruns <= live.engine.clock.overruns, (overruns, live.engine.clock.overruns)
     live.send("/dancer/mode", "generate")
     live.send("/dancer/temperature", 1)  # an int where a float is expected is accepted
     live.send("/dancer/sigma_temperature", SIGMA_LOW)
@@ -133,6 +152,7 @@ def test_higher_sigma_temperature_raises_frame_to_frame_variation(live):
     assert _variation(high) > 1.5 * _variation(low)
 
 
+@pytest.mark.timing  # frames counted in 0.5 s of wall clock
 def test_pause_stops_frames_and_resume_restarts_them(live):
     live.send("/dancer/pause")
     time.sleep(0.15)
@@ -172,6 +192,7 @@ def test_malformed_control_gets_an_error_and_changes_nothing(live, address, args
     assert (live.engine.temperature, live.engine.sigma_temperature, live.engine.mode, live.engine.paused) == before
 
 
+@pytest.mark.timing  # frame count and gaps over 1.5 s of wall clock
 def test_garbage_flood_keeps_the_rhythm(live):
     drain(live.frames)
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -208,8 +229,9 @@ def test_garbage_flood_keeps_the_rhythm(live):
     wait_for(lambda: (time.sleep(0.1), drained())[1], timeout=5.0)
 
 
-@pytest.mark.skipif(shutil.which("oscsend") is None, reason="liblo-tools (oscsend) not installed")
+@pytest.mark.peers
 def test_oscsend_from_liblo_tools_sets_temperature(live):
+    need_program("oscsend", "liblo-tools")
     subprocess.run(["oscsend", "127.0.0.1", str(live.port), "/dancer/temperature", "f", "0.25"], check=True, timeout=5)
     assert wait_for(lambda: live.engine.temperature == pytest.approx(0.25))
     subprocess.run(["oscsend", "127.0.0.1", str(live.port), "/dancer/temperature", "i", "1"], check=True, timeout=5)
