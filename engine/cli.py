@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     # export.bench_torch runs engine.bench and adds the PyTorch baseline when torch is installed
     "bench": ("export.bench_torch", "measure the engine's real loop at the 30 Hz cadence"),
     "dataset": ("export.dataset_cli", "import your own recordings (mocap + music) into a dataset folder, and check one"),
-    "synth-data": ("export.synth", "write the synthetic dance dataset (54 recordings + music)"),
+    "synth-data": ("export.synth", "write the synthetic dance dataset (songs rendered from MIDI, dancers on the beat)"),
     "corpus": ("export.corpus.cli", "render the beat-annotated test corpus: 14 styles from MIDI with fluidsynth"),
     "train": ("export.train", "train the LSTM-MDN on a dataset folder"),
     "export": ("export.onnx", "export a checkpoint as a single-step ONNX model"),

@@ -66,6 +66,28 @@ def load_init(path: str) -> dict:
     return ckpt
 
 
+def widen_inputs(ckpt: dict, names: list[str] | None) -> dict:
+    """A --init checkpoint that hears more features: `names` is its own features followed by new
+    ones. The first layer gets a zero input weight for each new feature (its standardisation 0/1
+    until network_for_run fits it), so the network computes the pretrained function unchanged and
+    training teaches it the new inputs. Any other `names` returns ckpt as it is (features_for_run
+    then refuses a mismatch)."""
+    from engine.contract import FEATURE_NAMES
+
+    own = list(ckpt.get("features") or FEATURE_NAMES)
+    if names is None or list(names) == own or list(names[: len(own)]) != own:
+        return ckpt
+    extra = len(names) - len(own)
+    state = dict(ckpt["model"])
+    w = state["lstms.0.weight_ih_l0"]
+    state["lstms.0.weight_ih_l0"] = torch.cat([w, w.new_zeros(w.shape[0], extra)], dim=1)
+    if "in_mean" in state:
+        state["in_mean"] = torch.cat([state["in_mean"], state["in_mean"].new_zeros(extra)])
+        state["in_std"] = torch.cat([state["in_std"], state["in_std"].new_ones(extra)])
+    config = dict(ckpt["config"], n_inputs=int(ckpt["config"]["n_inputs"]) + extra)
+    return dict(ckpt, model=state, config=config, features=list(names), widened_from=own)
+
+
 def log_init_range(log, train, norms, source: str) -> None:
     """Say how much of the new training data lies outside the kept pose range (units outside 0..1)."""
     poses = np.concatenate([r.motion.reshape(-1, POSE_DIM) for r in train])

@@ -95,14 +95,19 @@ def stimulus_info(dataset, name: str) -> dict:
 
 
 def music_beats(dataset, stimulus: str, features: np.ndarray) -> np.ndarray:
-    """Beat times (s) of a stimulus: its tempo grid where the pulse is clear (pc >= BEAT_PC_MIN).
+    """Beat times (s) of a stimulus: its beats as the manifest lists them (a rendered song's), else
+    its tempo grid, where the pulse is clear (pc >= BEAT_PC_MIN).
 
     The package's stimuli put kicks on the grid k * 60 / tempo from t = 0 and have beatless sections;
     pulse clarity is how the model hears whether a beat is there. No tempo (noise, drones): no beats.
     """
     info = stimulus_info(dataset, stimulus)
     tempo = info.get("tempo_bpm")
-    beats = em.beats_from_tempo(tempo or 0.0, len(features) / FPS)
+    if info.get("beats"):  # a rendered song's exact beats (synth-data version 2, docs/corpus.md)
+        beats = np.asarray(info["beats"], dtype=float)
+        beats = beats[beats < len(features) / FPS]
+    else:
+        beats = em.beats_from_tempo(tempo or 0.0, len(features) / FPS)
     if beats.size == 0:
         return beats
     idx = np.minimum(np.round(beats * FPS).astype(int), len(features) - 1)

@@ -23,15 +23,22 @@ _SKIP_ARGS = {"data", "out", "resume", "device", "threads", "stage", "stage_coun
 
 
 def _synth_command(dataset_id: str) -> str:
-    """The `dancer synth-data` line that writes a dataset of this id (synth-v1-seed{S}-{D}x{N}x{T}-{L}s:
-    seed, dancers, stimuli, takes, seconds), its non-default options spelled out."""
-    m = re.fullmatch(r"synth-v\d+-seed(\d+)-(\d+)x\d+x(\d+)-([\d.]+)s", dataset_id)
+    """The `dancer synth-data` line that writes a dataset of this id, its non-default options spelled
+    out: version 2 synth-v2-seed{S}-{D}x{N}-{L}s (seed, dancers, songs, seconds), version 1
+    synth-v1-seed{S}-{D}x{N}x{T}-{L}s (seed, dancers, stimuli, takes, seconds)."""
+    m2 = re.fullmatch(r"synth-v2-seed(\d+)-(\d+)x(\d+)-([\d.]+)s", dataset_id)
+    if m2:
+        seed, dancers, songs, seconds = int(m2[1]), int(m2[2]), int(m2[3]), float(m2[4])
+        extra = [f"--seed {seed}"] * (seed != 0) + [f"--dancers {dancers}"] * (dancers != 6) + \
+            [f"--songs {songs}"] * (songs != 24) + [f"--seconds {seconds:g}"] * (seconds != 60)
+        return " ".join(["dancer synth-data --out data/synth2", *extra])
+    m = re.fullmatch(r"synth-v1-seed(\d+)-(\d+)x\d+x(\d+)-([\d.]+)s", dataset_id)
     if not m:
-        return "dancer synth-data --out data/synth"
+        return "dancer synth-data --out data/synth2"
     seed, dancers, takes, seconds = int(m[1]), int(m[2]), int(m[3]), float(m[4])
     extra = [f"--seed {seed}"] * (seed != 0) + [f"--dancers {dancers}"] * (dancers != 3) + \
         [f"--takes {takes}"] * (takes != 3) + [f"--seconds {seconds:g}"] * (seconds != 60)
-    return " ".join(["dancer synth-data --out data/synth", *extra])
+    return " ".join(["dancer synth-data --out data/synth --version 1", *extra])
 
 
 def _train_command(args: dict, data: str, run_dir: str) -> str:

@@ -195,22 +195,29 @@ def step_phase(body: np.ndarray, tempo_bpm: float | None, style: dict, rng: np.r
     return phi
 
 
-def dance(feats: np.ndarray, tempo_bpm: float | None, style: dict, ranges: dict, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """One take. feats (T, 3) raw aligned features. Returns (world motion (T, 22, 3), root-centred (T, 22, 3))."""
+def dance(feats: np.ndarray, tempo_bpm: float | None, style: dict, ranges: dict, rng: np.random.Generator,
+          phase: np.ndarray | None = None, bar_phase: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One take. feats (T, 3) raw aligned features. Returns (world motion (T, 22, 3), root-centred (T, 22, 3)).
+
+    phase, bar_phase (T,) radians: version 2's beat-locked step phase (0 mod 2 pi on the dancer's
+    beat) and bar phase (export/synth_v2.py); None: version 1's own oscillator and no bar sway.
+    With `phase`, style["arm_ratio"] (1 or 0.5) is how many arm swings the dancer makes a bounce."""
     n = len(feats)
     d = drives(feats, ranges)
     gain = {c["drive"]: c["strength"] for c in COUPLINGS}
     body = DRIVE_BASE["body"] + gain["body"] * d["body"] * (1 + _ou(rng, n, 6.0, 0.08))
     hand = DRIVE_BASE["hand"] + gain["hand"] * d["hand"] * (1 + _ou(rng, n, 6.0, 0.08))
     bounce = DRIVE_BASE["bounce"] + gain["bounce"] * d["bounce"] * (1 + _ou(rng, n, 6.0, 0.08))
-    phi = step_phase(d["body"], tempo_bpm, style, rng)
+    phi = step_phase(d["body"], tempo_bpm, style, rng) if phase is None else phase
     half = phi / 2  # one step cycle = two beats (left step, right step)
+    arm = phi if phase is None else phi * style["arm_ratio"]  # the arms' own beat (slow arms: 0.5)
     s = style
     ang: dict[str, tuple] = {}
     z = np.zeros(n)
 
     # Whole body: slow turning, side sway with the steps.
-    ang["root"] = (z, 0.08 * body * np.sin(half), _ou(rng, n, 8.0, 0.35) + 0.3 * body * np.sin(half + 0.5))
+    sway = 0.0 if bar_phase is None else s["bar_sway"] * body * np.sin(bar_phase)  # a sway over the bar
+    ang["root"] = (z, 0.08 * body * np.sin(half) + sway, _ou(rng, n, 8.0, 0.35) + 0.3 * body * np.sin(half + 0.5))
     ang["t10"] = (s["lean"] + 0.15 * body * np.sin(phi), 0.12 * body * np.sin(half + 1.0), 0.3 * body * np.sin(half))
     ang["neck"] = (0.03 * body * np.sin(phi + 0.5), z, z)
     # Head: nods, bigger and doubled in time with high-band activity.
@@ -220,12 +227,12 @@ def dance(feats: np.ndarray, tempo_bpm: float | None, style: dict, ranges: dict,
     for side, sign in (("l", 1.0), ("r", -1.0)):
         pref = s["arm_gain"] * s[f"arm_{side}"]
         off = s["arm_phase"] + (0.0 if side == "l" else np.pi)
-        swing = pref * (0.12 * body * np.sin(half + off) + 0.3 * hand * np.sin(phi + off) + 0.06 * hand * np.sin(2 * phi + off))
+        swing = pref * (0.12 * body * np.sin(half + off) + 0.3 * hand * np.sin(arm + off) + 0.06 * hand * np.sin(2 * arm + off))
         raise_ = s["abduction"] + pref * (0.05 * body + 0.6 * hand * (0.5 + 0.5 * np.sin(half + off)))
         ang[f"{side}_shoulder"] = (z, sign * 0.05 * hand * np.sin(2 * phi), z)
         ang[f"{side}_elbow"] = (swing, sign * raise_, z)
         ang[f"{side}_wrist"] = (s["elbow"] + pref * (0.1 * body + 0.5 * hand) * (0.5 + 0.5 * np.sin(phi + off + 1.0)), z, z)
-        ang[f"{side}_hand"] = (pref * 0.2 * hand * np.sin(2 * phi + off + 2.0), z, z)
+        ang[f"{side}_hand"] = (pref * 0.2 * hand * np.sin(2 * arm + off + 2.0), z, z)
     # Legs: alternating steps (size from the pulse) and a knee-bend bounce, deepest on the beat.
     flex = s["bounce_gain"] * 0.25 * bounce * (0.5 + 0.5 * np.cos(phi))
     for side, ph in (("l", 0.0), ("r", np.pi)):
@@ -279,6 +286,28 @@ def _write_wav(path: Path, audio: np.ndarray) -> np.ndarray:
     return back
 
 
+def coupling_summary(per_coupling: dict[int, list[float]]) -> list[dict]:
+    """The manifest's "couplings": each of COUPLINGS with its settings and the r measured over the
+    recordings (per_coupling: COUPLINGS index -> r of each recording)."""
+    couplings = []
+    for i, c in enumerate(COUPLINGS):
+        r = np.array(per_coupling[i])
+        couplings.append({
+            "feature": c["feature"], "measure": c["measure"], "joints": c["joints"], "drive": c["drive"],
+            "strength": c["strength"], "base": DRIVE_BASE[c["drive"]], "lag_s": COUPLING_LAG_S, "tau_s": COUPLING_TAU_S,
+            "measured_r_mean": round(float(r.mean()), 4), "measured_r_min": round(float(r.min()), 4),
+            "measured_r_max": round(float(r.max()), 4),
+            "how": "amplitude = base + strength * drive; drive = lowpass(tau_s)(delay(lag_s)(normalised feature)); "
+                   "r = export.measures.coupling_r(motion, features, measure, feature, lag_s=lag_s)",
+        })
+    return couplings
+
+
+def measured_couplings(motion: np.ndarray, feats: np.ndarray) -> list[float]:
+    """r of each of COUPLINGS in one recording (export/measures.py, at the couplings' lag)."""
+    return [measures.coupling_r(motion, feats, c["measure"], c["feature"], FPS, lag_s=COUPLING_LAG_S) for c in COUPLINGS]
+
+
 def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 3, takes: int = 3,
                   stimuli: list[str] | None = None, progress: bool = True) -> Path:
     """Write the dataset folder and return its path (see the module docstring)."""
@@ -315,25 +344,14 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
         _, motion = dance(audio_feats[s], music.STIMULI[s]["tempo_bpm"], dancer_style(d, seed), ranges, rng)
         np.save(out / MOTION_DIR / f"{rid}.npy", motion.astype(np.float32))
         rs = {}
-        for i, c in enumerate(COUPLINGS):
-            r = measures.coupling_r(motion, audio_feats[s], c["measure"], c["feature"], FPS, lag_s=COUPLING_LAG_S)
+        for i, (c, r) in enumerate(zip(COUPLINGS, measured_couplings(motion, audio_feats[s]))):
             rs[f"{c['measure']}~{c['feature']}"] = round(r, 4)
             per_coupling[i].append(r)
         recordings.append({"id": rid, "motion": f"{MOTION_DIR}/{rid}.npy", "audio": f"{AUDIO_DIR}/{s}.wav",
                            "dancer": f"d{d}", "stimulus": s, "take": k, "split": split[rid],
                            "frames": n_frames, "coupling_r": rs})
 
-    couplings = []
-    for i, c in enumerate(COUPLINGS):
-        r = np.array(per_coupling[i])
-        couplings.append({
-            "feature": c["feature"], "measure": c["measure"], "joints": c["joints"], "drive": c["drive"],
-            "strength": c["strength"], "base": DRIVE_BASE[c["drive"]], "lag_s": COUPLING_LAG_S, "tau_s": COUPLING_TAU_S,
-            "measured_r_mean": round(float(r.mean()), 4), "measured_r_min": round(float(r.min()), 4),
-            "measured_r_max": round(float(r.max()), 4),
-            "how": "amplitude = base + strength * drive; drive = lowpass(tau_s)(delay(lag_s)(normalised feature)); "
-                   "r = export.measures.coupling_r(motion, features, measure, feature, lag_s=lag_s)",
-        })
+    couplings = coupling_summary(per_coupling)
     manifest = {
         "id": f"{DATASET_VERSION}-seed{seed}-{dancers}x{len(stimuli)}x{takes}-{seconds:g}s",
         "seed": seed, "fps": FPS, "joints": list(JOINTS), "sample_rate": SAMPLE_RATE,
@@ -356,15 +374,27 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="dataset folder to write")
+    parser.add_argument("--version", type=int, choices=(1, 2), default=2,
+                        help="2 (default): songs rendered from MIDI at 60-180 BPM, dancers on the beat "
+                             "(export/synth_v2.py); 1: the four-tempo set of synthesised tones (this module)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--seconds", type=float, default=60.0, help="length of every recording")
-    parser.add_argument("--dancers", type=int, default=3)
-    parser.add_argument("--takes", type=int, default=3, help="takes per dancer and stimulus")
+    parser.add_argument("--dancers", type=int, default=None, help="dancers (default 6; version 1: 3)")
+    parser.add_argument("--takes", type=int, default=3, help="version 1: takes per dancer and stimulus")
+    parser.add_argument("--songs", type=int, default=24,
+                        help="version 2: training songs (default 24), besides one test song per held-out tempo")
 
 
 def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    out = write_dataset(args.out, seed=args.seed, seconds=args.seconds, dancers=args.dancers, takes=args.takes)
+    if args.version == 2:
+        from export import synth_v2
+
+        out = synth_v2.write_dataset(args.out, seed=args.seed, seconds=args.seconds,
+                                     dancers=6 if args.dancers is None else args.dancers, songs=args.songs)
+    else:
+        out = write_dataset(args.out, seed=args.seed, seconds=args.seconds,
+                            dancers=3 if args.dancers is None else args.dancers, takes=args.takes)
     manifest = json.loads((out / MANIFEST_NAME).read_text())
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"wrote {len(manifest['recordings'])} recordings to {out} ({size / 1e6:.1f} MB, "

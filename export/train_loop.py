@@ -30,7 +30,7 @@ from engine.errors import UsageError
 from export import closed_loop, distributed, free_run_stages
 from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
                                   parse_auto_condition)
-from export.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint
+from export.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint, widen_inputs
 from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
 from export.pose_noise import add_pose_noise, drift_step_scale
@@ -136,6 +136,8 @@ def train(args, feature_names: list[str] | None, overall: OverallProgress | None
 
     resume_ckpt = load_resume(out) if args.resume else None
     init_ckpt = load_init(args.init) if args.init is not None else None
+    if init_ckpt is not None:  # --features that add to the checkpoint's: new zero-weight inputs
+        init_ckpt = widen_inputs(init_ckpt, feature_names)
     asked_features = feature_names
     feature_names = features_for_run(feature_names, resume_ckpt if resume_ckpt is not None else init_ckpt)
     dataset = _load_dataset_once(args.data, feature_names, rank, world)
@@ -329,7 +331,9 @@ def prepare_windows(args, dataset: Dataset, feature_names: list[str], resume_ckp
     if kept is not None:  # the stored normalisation: a resumed or fine-tuned run scales as the weights expect
         norms.pose_min = np.asarray(kept["pose_min"])
         norms.pose_max = np.asarray(kept["pose_max"])
-        norms.feature_norm = kept["feature_norm"]
+        fitted = {e["name"]: e for e in norms.feature_norm}
+        kept_names = {e["name"] for e in kept["feature_norm"]}  # a widened --init: fit the new features'
+        norms.feature_norm = list(kept["feature_norm"]) + [fitted[n] for n in feature_names if n not in kept_names]
     if init_ckpt is not None:
         log_init_range(log, train, norms, args.init)
     # Every validation recording is scored (a window no longer than the shortest), so early stopping
@@ -367,6 +371,14 @@ def network_for_run(args, feature_names: list[str], windows: Windows, resume_ckp
         model.load_state_dict(init_ckpt["model"])
         log(f"dancer train: fine-tuning {args.init} (preset {cfg.preset}, epoch {init_ckpt.get('epoch')}, "
             f"{args.init_norms} normalisation)")
+        if init_ckpt.get("widened_from") and cfg.standardise:  # the new inputs' z-scores, from the training split
+            old = POSE_DIM + len(init_ckpt["widened_from"])
+            x = np.concatenate([windows.norms.frames(r.motion, r.features)[:-1, old:] for r in windows.dataset.split("train")])
+            with torch.no_grad():
+                model.in_mean[old:] = torch.as_tensor(x.mean(0), dtype=torch.float32)
+                model.in_std[old:] = torch.as_tensor(x.std(0), dtype=torch.float32).clamp_min(1e-3)
+            log(f"dancer train: {args.init} widened to hear {', '.join(feature_names[len(init_ckpt['widened_from']):])} "
+                "(zero input weights: the pretrained function to start)")
     if source is None:  # fixed training-set scales (resume, init: they come with the state dict)
         frames = [windows.norms.frames(r.motion, r.features) for r in windows.dataset.split("train")]
         model.set_scales(np.concatenate([f[:-1] for f in frames]), np.concatenate([f[1:, :POSE_DIM] for f in frames]))

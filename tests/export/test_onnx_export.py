@@ -210,10 +210,15 @@ def test_the_cards_reproduce_line_writes_the_same_synthetic_dataset():
     set is not the default three), and the id synth-data writes parses back to them."""
     from export.model_card import _synth_command
     from export.synth import DATASET_VERSION
-    assert _synth_command(f"{DATASET_VERSION}-seed0-3x6x3-60s") == "dancer synth-data --out data/synth"
-    assert _synth_command(f"{DATASET_VERSION}-seed0-6x6x3-60s") == "dancer synth-data --out data/synth --dancers 6"
+    assert _synth_command(f"{DATASET_VERSION}-seed0-3x6x3-60s") == "dancer synth-data --out data/synth --version 1"
+    assert _synth_command(f"{DATASET_VERSION}-seed0-6x6x3-60s") == \
+        "dancer synth-data --out data/synth --version 1 --dancers 6"
     assert _synth_command(f"{DATASET_VERSION}-seed2-3x6x1-20s") == \
-        "dancer synth-data --out data/synth --seed 2 --takes 1 --seconds 20"
+        "dancer synth-data --out data/synth --version 1 --seed 2 --takes 1 --seconds 20"
+    from export.synth_v2 import DATASET_VERSION as V2
+    assert _synth_command(f"{V2}-seed0-6x24-60s") == "dancer synth-data --out data/synth2"
+    assert _synth_command(f"{V2}-seed1-4x30-40s") == \
+        "dancer synth-data --out data/synth2 --seed 1 --dancers 4 --songs 30 --seconds 40"
 
 
 def test_a_resumed_runs_card_reproduces_both_invocations(tmp_path, random_checkpoint_dict):
