@@ -1,5 +1,5 @@
 """Shared bench fixtures: random-weight models of the small and paper presets, fp32 and int8,
-exported once per session (export.onnx.export_checkpoint, a short parity check)."""
+exported once per session (export.onnx.export.export_checkpoint, a short parity check)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ PARITY_STEPS = 20
 def bench_models(tmp_path_factory):
     """Builder: bench_models(preset, int8=False) -> (checkpoint dict, ONNX path), cached per session."""
     pytest.importorskip("torch")
-    from export.onnx import export_checkpoint, random_checkpoint
+    from export.onnx.export import export_checkpoint, random_checkpoint
 
     out = tmp_path_factory.mktemp("bench_models")
     checkpoints, paths = {}, {}

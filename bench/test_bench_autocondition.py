@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from export.model import MDRNN, PRESETS, mdn_nll
-from export.autocondition import autoconditioned_rollout
+from export.train.autocondition import autoconditioned_rollout
 from timing import bench_median_s  # noqa: E402
 
 BATCH, SEQ_LEN = 32, 300  # the default batch: per-step overhead is fixed, so a smaller batch costs relatively more

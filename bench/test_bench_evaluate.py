@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("torch")
 
 from engine.model import DancerModel  # noqa: E402
-from export.eval_rollout import rollout_conditions  # noqa: E402
+from export.evaluate.rollout import rollout_conditions  # noqa: E402
 from timing import bench_median_s  # noqa: E402
 
 FRAMES = 120

@@ -19,7 +19,7 @@ torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 
 from engine.model import DancerModel  # noqa: E402
-from export.onnx import build_model, export_checkpoint, random_checkpoint  # noqa: E402
+from export.onnx.export import build_model, export_checkpoint, random_checkpoint  # noqa: E402
 from timing import bench_median_s, median_s  # noqa: E402
 
 ROUNDS = 300

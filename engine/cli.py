@@ -20,15 +20,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("engine.generate", "render a dance to an audio file offline, as fast as possible"),
     "features": ("engine.features_cli", "compute the (J, 3) audio features of a file, (J, 5) with --beat"),
     "render": ("engine.render", "draw a motion file as keyframes (PNG) or an animation (GIF)"),
-    "convert": ("export.convert", "a motion file as BVH (its music beside it as WAV) for Blender, MotionBuilder, ..."),
+    "convert": ("export.data.convert", "a motion file as BVH (its music beside it as WAV) for Blender, MotionBuilder, ..."),
     # export.bench_torch runs engine.bench and adds the PyTorch baseline when torch is installed
     "bench": ("export.bench_torch", "measure the engine's real loop at the 30 Hz cadence"),
-    "dataset": ("export.dataset_cli", "import your own recordings (mocap + music) into a dataset folder, and check one"),
-    "synth-data": ("export.synth", "write the synthetic dance dataset (songs rendered from MIDI, dancers on the beat)"),
+    "dataset": ("export.data.cli", "import your own recordings (mocap + music) into a dataset folder, and check one"),
+    "synth-data": ("export.data.synth", "write the synthetic dance dataset (songs rendered from MIDI, dancers on the beat)"),
     "corpus": ("export.corpus.cli", "render the beat-annotated test corpus: 14 styles from MIDI with fluidsynth"),
-    "train": ("export.train", "train the LSTM-MDN on a dataset folder"),
-    "export": ("export.onnx", "export a checkpoint as a single-step ONNX model"),
-    "evaluate": ("export.evaluate", "the paper's priming experiment, measured"),
+    "train": ("export.train.cli", "train the LSTM-MDN on a dataset folder"),
+    "export": ("export.onnx.export", "export a checkpoint as a single-step ONNX model"),
+    "evaluate": ("export.evaluate.cli", "the paper's priming experiment, measured"),
 }
 
 TRAIN_COMMANDS = {"train", "export", "evaluate"}

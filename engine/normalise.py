@@ -1,6 +1,6 @@
 """How raw poses and raw features become model inputs, and back. One definition for both sides.
 
-Training (export/dataset.py) fits these on the training split and stores them in the checkpoint
+Training (export/data/dataset.py) fits these on the training split and stores them in the checkpoint
 and the ONNX metadata; the engine applies exactly the same functions to live input.
 
 - Pose: min-max per coordinate to 0..1 (the paper's normalisation). Coordinates with no range

@@ -94,7 +94,7 @@ class TorchStep:
 def torch_net(checkpoint: dict | None, model):
     """An MDRNN for the baseline: the checkpoint's, else random weights of the model's shape."""
     from engine.contract import BEAT_FEATURE_NAMES, FEATURE_NAMES
-    from export.onnx import build_model, random_checkpoint
+    from export.onnx.export import build_model, random_checkpoint
     if checkpoint is None:
         beat = list(model.features[len(FEATURE_NAMES):]) == list(BEAT_FEATURE_NAMES)
         checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures, beat=beat)
@@ -109,7 +109,7 @@ def torch_baseline(model, checkpoint: dict | None, threads: int) -> TorchStep:
 def preset_model(preset: str, int8: bool, workdir: str) -> tuple[str, dict, str]:
     """engine.bench's `presets` hook: a random `preset` model exported (int8 if asked) into workdir
     -> (path, checkpoint, description)."""
-    from export.onnx import export_checkpoint, random_checkpoint
+    from export.onnx.export import export_checkpoint, random_checkpoint
     checkpoint = random_checkpoint(preset, seed=0)
     path = os.path.join(workdir, f"{preset}{'_int8' if int8 else ''}.onnx")
     export_checkpoint(checkpoint, path, int8=int8, parity_steps=PARITY_STEPS)

@@ -21,9 +21,9 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def random_checkpoint_dict():
-    """A small-preset checkpoint dict with random weights and a 300-frame prime (export.onnx.random_checkpoint)."""
+    """A small-preset checkpoint dict with random weights and a 300-frame prime (export.onnx.export.random_checkpoint)."""
     pytest.importorskip("torch")
-    from export.onnx import random_checkpoint
+    from export.onnx.export import random_checkpoint
 
     return random_checkpoint("small", seed=0)
 
@@ -35,7 +35,7 @@ COMMITTED_MODEL = Path(__file__).resolve().parent / "data" / "random_small.onnx"
 def random_model_path(tmp_path_factory):
     """Path of a small random-weight fp32 ONNX model (hidden 256/128/64, K 3) with metadata and a prime:
     a copy of the committed tests/data/random_small.onnx, so engine tests need no torch. It is what
-    `export.onnx.export_checkpoint(random_checkpoint("small", seed=0), PATH)` writes (checked by
+    `export.onnx.export.export_checkpoint(random_checkpoint("small", seed=0), PATH)` writes (checked by
     tests/export/test_onnx_export.py; tests/README.md says how to rebuild it)."""
     path = tmp_path_factory.mktemp("models") / "random_small.onnx"
     shutil.copyfile(COMMITTED_MODEL, path)
@@ -45,7 +45,7 @@ def random_model_path(tmp_path_factory):
 @pytest.fixture(scope="session")
 def random_int8_model_path(tmp_path_factory, random_checkpoint_dict):
     """The same small random model exported with --int8 (its parity and motion checks passed)."""
-    from export.onnx import export_checkpoint
+    from export.onnx.export import export_checkpoint
 
     path = tmp_path_factory.mktemp("models") / "random_small_int8.onnx"
     export_checkpoint(random_checkpoint_dict, path, int8=True)
@@ -57,7 +57,7 @@ def random_paper_model_path(tmp_path_factory):
     """Paper-size (1024/512/256) random-weight fp32 ONNX model, ~34 MB. Created only when a test asks
     for it (a few seconds: export plus a 100-step parity check)."""
     pytest.importorskip("torch")
-    from export.onnx import export_checkpoint, random_checkpoint
+    from export.onnx.export import export_checkpoint, random_checkpoint
 
     path = tmp_path_factory.mktemp("models") / "random_paper.onnx"
     export_checkpoint(random_checkpoint("paper", seed=0), path, parity_steps=100)

@@ -24,7 +24,7 @@ def torch_steps(checkpoint, frames, state=None):
     """frames (T, B, 69) through the PyTorch model -> list of (pi, mu, sigma) numpy, final flat state."""
     import torch
 
-    from export.onnx import build_model
+    from export.onnx.export import build_model
 
     model = build_model(checkpoint)
     if state is None:

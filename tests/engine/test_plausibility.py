@@ -62,7 +62,7 @@ def test_margins_allow_a_little_more_than_training_did():
 def test_a_malformed_body_range_is_a_model_error(tmp_path, random_checkpoint_dict):
     """Export loads what it wrote with the engine's reader, so a bad range never reaches a file."""
     from engine.model import ModelError
-    from export.onnx import export_checkpoint
+    from export.onnx.export import export_checkpoint
 
     ckpt = dict(random_checkpoint_dict, body_range={"names": ["head_root_m"], "lo": [0.0], "hi": [1.0]})
     path = tmp_path / "bad_body.onnx"
@@ -76,7 +76,7 @@ def narrow_model(tmp_path_factory, random_checkpoint_dict):
     """The random small model with a body range fitted on its own (gently swaying) prime: its
     free-wandering draws break it often."""
     from engine.model import DancerModel
-    from export.onnx import export_checkpoint
+    from export.onnx.export import export_checkpoint
 
     prime = np.asarray(random_checkpoint_dict["prime"]["poses"])
     ckpt = dict(random_checkpoint_dict, body_range=pl.fit_body_range(prime))

@@ -18,7 +18,7 @@ pytest.importorskip("torch")
 
 
 def _velocity_model(tmp_path_factory, velocity_dropout: float):
-    from export.onnx import export_checkpoint, random_checkpoint
+    from export.onnx.export import export_checkpoint, random_checkpoint
 
     ckpt = random_checkpoint("small", seed=5, velocity=True)
     ckpt["config"] = {**ckpt["config"], "velocity_dropout": velocity_dropout}

@@ -1,4 +1,4 @@
-"""Heading augmentation (export/augment.py, `dancer train --yaw-augment`)."""
+"""Heading augmentation (export/data/augment.py, `dancer train --yaw-augment`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from engine.skeleton import INDEX, REST_POSE_M, bone_lengths
-from export.augment import rotate_yaw, yaw_range
+from export.data.augment import rotate_yaw, yaw_range
 
 
 def _motion(frames: int = 90) -> np.ndarray:
@@ -43,7 +43,7 @@ def test_the_range_holds_every_heading_of_the_data():
 
 def test_augmented_windows_are_rotated_copies_of_the_recording(tmp_path):
     pytest.importorskip("torch")
-    from export.dataset import Recording, SequenceDataset, fit_norms
+    from export.data.dataset import Recording, SequenceDataset, fit_norms
 
     m = _motion(120).astype(np.float32)
     feats = np.random.default_rng(0).uniform(0, 1, (120, 3)) * [1, 0.1, 0.01]

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 import torch
 
-from export import closed_loop
-from export.dataset import fit_norms, load_dataset
+from export.train import closed_loop
+from export.data.dataset import fit_norms, load_dataset
 from export.model import MDRNN, MDRNNConfig, mdn_nll
-from export.autocondition import autoconditioned_rollout, gen_frames_at, mode_mean, parse_auto_condition
-from export.closed_loop import free_run, gen_hand_flux_r
+from export.train.autocondition import autoconditioned_rollout, gen_frames_at, mode_mean, parse_auto_condition
+from export.train.closed_loop import free_run, gen_hand_flux_r
 from tiny_dataset import read_metrics as _metrics, train_run as _train, write_tiny_dataset
 
 GT, GEN = 3, 2  # a cycle of 5 frames: frames 3, 4, 8, 9, 13, ... are GEN frames

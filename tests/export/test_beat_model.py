@@ -22,7 +22,7 @@ FIVE = ",".join(FIVE_NAMES)
 @pytest.fixture(scope="module")
 def beat_run(tmp_path_factory):
     """(dataset folder, run folder, exported ONNX path) of a 1-epoch 5-feature model."""
-    from export.onnx import export_checkpoint
+    from export.onnx.export import export_checkpoint
 
     root = write_tiny_dataset(tmp_path_factory.mktemp("tiny_beat"), frames=150)
     out = tmp_path_factory.mktemp("run_beat")
@@ -50,7 +50,7 @@ def test_five_feature_model_trains_and_exports_its_feature_list(beat_run):
 
 def test_feature_caches_of_3_and_5_features_do_not_collide(beat_run):
     from engine.audio_io import load_audio
-    from export.dataset import load_dataset
+    from export.data.dataset import load_dataset
 
     root, _, _ = beat_run
     five = load_dataset(root, features=FIVE_NAMES)
@@ -124,7 +124,7 @@ def test_unknown_features_are_a_usage_error_at_train_and_at_start_up(beat_run, t
 def test_fine_tuning_starts_from_an_exported_five_feature_model(beat_run, tmp_path, capsys):
     """`--init beat.onnx` rebuilds a 71-input network (not the preset's 69) and hears the model's
     features without being told; asking for other features than the model's is a usage error."""
-    from export.onnx_import import checkpoint_from_onnx
+    from export.onnx.load import checkpoint_from_onnx
 
     root, out, onnx_path = beat_run
     rebuilt = checkpoint_from_onnx(onnx_path)
@@ -143,7 +143,7 @@ def test_fine_tuning_starts_from_an_exported_five_feature_model(beat_run, tmp_pa
 
 
 def test_refit_body_range_writes_the_training_mean_shape_and_keeps_the_weights(beat_run, tmp_path):
-    """export.refit_body: the model's body_range (with mean_shape, where the body keeper pulls) is
+    """export.onnx.refit: the model's body_range (with mean_shape, where the body keeper pulls) is
     refitted on a dataset's training split; the graph's weights are untouched."""
     import shutil
 
@@ -152,8 +152,8 @@ def test_refit_body_range_writes_the_training_mean_shape_and_keeps_the_weights(b
     from engine.model import DancerModel
     from engine.plausibility import fit_body_range
     from engine.steer import model_steer
-    from export.dataset import load_dataset
-    from export.refit_body import main as refit_main
+    from export.data.dataset import load_dataset
+    from export.onnx.refit import main as refit_main
 
     root, _, onnx_path = beat_run
     model_path = tmp_path / "m.onnx"

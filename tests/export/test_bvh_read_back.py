@@ -1,4 +1,4 @@
-"""The dataset importer (export/data.py) reads the BVH dancer writes: a converted dance is a
+"""The dataset importer (export/data/readers.py) reads the BVH dancer writes: a converted dance is a
 dataset recording again (root-centred, as the importer's contract says)."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 from bvh_motions import error_mm, travel_and_turn, wild_motion
 from engine.bvh import write_bvh
 from engine.skeleton import REST_POSE_WORLD_M, joint_bone_lengths, root_centre
-from export.data import load_motion
+from export.data.readers import load_motion
 
 
 def test_the_importer_reads_our_bvh_back(tmp_path):

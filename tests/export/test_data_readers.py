@@ -1,4 +1,4 @@
-"""export.data: each reader on files written here, gap filling, resampling, segment-length averaging."""
+"""export.data.readers: each reader on files written here, gap filling, resampling, segment-length averaging."""
 
 import json
 import re
@@ -8,7 +8,7 @@ import pytest
 
 from engine.errors import UsageError
 from engine.skeleton import INDEX, JOINTS, QUALISYS_NAMES, REST_POSE_WORLD_M, bone_lengths
-from export import data
+from export.data import readers as data
 
 
 def _world_motion(n, rate):

@@ -1,4 +1,4 @@
-"""export/dataset.py: the dataset folder as training windows."""
+"""export/data/dataset.py: the dataset folder as training windows."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from engine import audio_io, features, normalise
 from engine.errors import UsageError
-from export.dataset import SequenceDataset, fit_norms, load_dataset, with_features_of
+from export.data.dataset import SequenceDataset, fit_norms, load_dataset, with_features_of
 from tiny_dataset import write_tiny_dataset
 
 

@@ -11,9 +11,9 @@ import soundfile as sf
 
 from engine import cli
 from engine.skeleton import BONES, INDEX, JOINTS, bone_lengths
-from export import data
-from export.dataset import load_dataset
-from export.dataset_cli import auto_splits
+from export.data import readers as data
+from export.data.dataset import load_dataset
+from export.data.cli import auto_splits
 from motion_files import BANDAI, bvh_text, malformed, tsv_text, world_motion
 
 SR = 22_050

@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import norm
 
 from engine.contract import FPS
-from export import eval_measures as em
+from export.evaluate import measures as em
 
 
 def sine_motion(seconds=4.0, amp_m=0.1, freq_hz=1.0, axis=0):

@@ -14,11 +14,11 @@ import pytest
 
 from engine.cli import main as cli_main
 from engine.contract import FPS
-from export import eval_measures as em
-from export import evaluate as ev
-from export.eval_conditions import condition_features
-from export.eval_report import true_r
-from export.eval_rollout import rollout_conditions
+from export.evaluate import measures as em
+from export.evaluate import cli as ev
+from export.evaluate.conditions import condition_features
+from export.evaluate.report import true_r
+from export.evaluate.rollout import rollout_conditions
 
 SECONDS = 8.0  # > PRIME_S + SCORE_FROM_S, and long enough for 2 s kinetic windows
 
@@ -26,7 +26,7 @@ SECONDS = 8.0  # > PRIME_S + SCORE_FROM_S, and long enough for 2 s kinetic windo
 @pytest.fixture(scope="module")
 def tiny_synth(tmp_path_factory):
     """4 synthetic recordings of 8 s (2 test: a beat and a beatless stimulus) plus unseen/noise wavs."""
-    from export.synth import write_dataset
+    from export.data.synth import write_dataset
 
     return write_dataset(tmp_path_factory.mktemp("synth"), seed=0, seconds=SECONDS, dancers=1, takes=2,
                          stimuli=["house_120", "drone_ambient"], progress=False)
@@ -86,7 +86,7 @@ def test_constant_velocity_beats_hold_on_smooth_dance(report_dir):
 def test_batched_follow_nll_equals_one_recording_at_a_time(report_dir, tiny_synth, random_model_path):
     from engine.model import DancerModel
     from engine.normalise import pose_to_unit
-    from export.dataset import load_dataset
+    from export.data.dataset import load_dataset
 
     report = json.loads((report_dir / "report.json").read_text())
     data = load_dataset(tiny_synth)
@@ -218,7 +218,7 @@ def test_the_body_keeper_is_measured_and_can_be_left_out(tmp_path, tiny_synth, r
     evaluate runs the engine's body keeper and reports how often it acted, in the short rollouts and
     in the long run under the engine's rules; --no-steer measures the model under the reset rule alone."""
     from engine.plausibility import fit_body_range
-    from export.onnx import export_checkpoint
+    from export.onnx.export import export_checkpoint
 
     prime = np.asarray(random_checkpoint_dict["prime"]["poses"])
     model = tmp_path / "narrow.onnx"

@@ -1,4 +1,4 @@
-"""`dancer evaluate` measures tempo following (export/tempo_following.py): the report's conditions,
+"""`dancer evaluate` measures tempo following (export/evaluate/tempo_following.py): the report's conditions,
 reference, headline, findings and report.md carry the dominant rhythm against the song's tempo and
 the follow time of a tempo change; a report written before them still renders."""
 
@@ -11,10 +11,10 @@ import pytest
 
 from engine.cli import main as cli_main
 from engine.contract import FPS
-from export import evaluate as ev
-from export import tempo_following as tf
-from export.dataset import load_dataset
-from export.eval_report import headline, headline_markdown, report_markdown
+from export.evaluate import cli as ev
+from export.evaluate import tempo_following as tf
+from export.data.dataset import load_dataset
+from export.evaluate.report import headline, headline_markdown, report_markdown
 from project_files import ROOT
 
 SECONDS = 8.0  # the evaluate tests' tiny setup (tests/export/test_evaluate.py)
@@ -25,7 +25,7 @@ CHANGE_S, NEW_BPM = 5.0, 90.0  # a tempo change declared for the beat stimulus
 def tiny_synth(tmp_path_factory):
     """4 synthetic recordings of 8 s (2 test: house_120 and a beatless drone); house_120's manifest
     entry declares a jump to NEW_BPM at CHANGE_S (the corpus's tempo_segments form)."""
-    from export.synth import write_dataset
+    from export.data.synth import write_dataset
 
     root = write_dataset(tmp_path_factory.mktemp("synth"), seed=0, seconds=SECONDS, dancers=1, takes=2,
                          stimuli=["house_120", "drone_ambient"], progress=False)

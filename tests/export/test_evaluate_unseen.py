@@ -7,10 +7,10 @@ import numpy as np
 import soundfile as sf
 
 from engine import cli
-from export.eval_conditions import unseen_songs
-from export.eval_report import listening_shown
-from export.eval_scores import NLL_BLOCK_S
-from export.dataset import load_dataset
+from export.evaluate.conditions import unseen_songs
+from export.evaluate.report import listening_shown
+from export.evaluate.scores import NLL_BLOCK_S
+from export.data.dataset import load_dataset
 from motion_files import tsv_text, world_motion
 
 SR = 22_050

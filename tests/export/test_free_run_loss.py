@@ -1,4 +1,4 @@
-"""The free-run loss (`dancer train --free-run W`, export/free_run_loss.py): the draw carries a
+"""The free-run loss (`dancer train --free-run W`, export/train/free_run_loss.py): the draw carries a
 gradient through the chosen component, the score is zero for the dancer's own motion and grows
 for a faster, calmer or folded free run, and a few updates on it move a model's free run towards
 the dancer's speed."""
@@ -15,7 +15,7 @@ from engine.contract import FPS, POSE_DIM  # noqa: E402
 from engine.plausibility import fit_body_range  # noqa: E402
 from engine.skeleton import INDEX, REST_POSE_M  # noqa: E402
 from engine.skeleton import joint_bone_lengths, project_to_bones  # noqa: E402
-from export.free_run_loss import (TRAIN_NOISE_SEED, FreeRunPool, FreeRunScore, free_run, free_run_terms,  # noqa: E402
+from export.train.free_run_loss import (TRAIN_NOISE_SEED, FreeRunPool, FreeRunScore, free_run, free_run_terms,  # noqa: E402
                                   lock_to_bones, pool_sounds, reparameterised_sample)
 from export.model import PRESETS, MDRNN  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402

@@ -1,4 +1,4 @@
-"""`dancer train --free-run-stages N` (export/free_run_stages.py): after the teacher-forced run the
+"""`dancer train --free-run-stages N` (export/train/free_run_stages.py): after the teacher-forced run the
 model is fine-tuned in stages, each from the last one's best, with the stage's free-run settings;
 RUN/final.pt is the last one, and its card reproduces the one command that made it."""
 
@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from engine import cli  # noqa: E402
-from export.free_run_stages import FINAL_NAME, STAGES, default_stages, run_minutes, stage_args, stage_minutes  # noqa: E402
+from export.train.free_run_stages import FINAL_NAME, STAGES, default_stages, run_minutes, stage_args, stage_minutes  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402
 
 

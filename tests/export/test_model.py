@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from export.dataset import SequenceDataset, fit_norms, load_dataset
+from export.data.dataset import SequenceDataset, fit_norms, load_dataset
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll
 from tiny_dataset import write_tiny_dataset
 

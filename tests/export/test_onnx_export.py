@@ -16,8 +16,8 @@ onnx = pytest.importorskip("onnx")
 import onnxruntime as ort  # noqa: E402
 
 from engine.errors import UsageError  # noqa: E402
-from export import onnx as export_onnx  # noqa: E402
-from export.onnx import ExportCheckError, build_model, export_checkpoint, parity_inputs, random_checkpoint  # noqa: E402
+from export.onnx import export as export_onnx  # noqa: E402
+from export.onnx.export import ExportCheckError, build_model, export_checkpoint, parity_inputs, random_checkpoint  # noqa: E402
 
 HIDDEN = (256, 128, 64)
 STATE_NAMES = ["h0", "c0", "h1", "c1", "h2", "c2"]
@@ -208,14 +208,14 @@ def test_velocity_head_exports_with_parity_and_extrapolates_through_the_state(tm
 def test_the_cards_reproduce_line_writes_the_same_synthetic_dataset():
     """A card's `dancer synth-data` line spells out the options the dataset id records (a six-dancer
     set is not the default three), and the id synth-data writes parses back to them."""
-    from export.model_card import _synth_command
-    from export.synth import DATASET_VERSION
+    from export.onnx.card import _synth_command
+    from export.data.synth import DATASET_VERSION
     assert _synth_command(f"{DATASET_VERSION}-seed0-3x6x3-60s") == "dancer synth-data --out data/synth --version 1"
     assert _synth_command(f"{DATASET_VERSION}-seed0-6x6x3-60s") == \
         "dancer synth-data --out data/synth --version 1 --dancers 6"
     assert _synth_command(f"{DATASET_VERSION}-seed2-3x6x1-20s") == \
         "dancer synth-data --out data/synth --version 1 --seed 2 --takes 1 --seconds 20"
-    from export.synth_v2 import DATASET_VERSION as V2
+    from export.data.synth_v2 import DATASET_VERSION as V2
     assert _synth_command(f"{V2}-seed0-6x24-60s") == "dancer synth-data --out data/synth2"
     assert _synth_command(f"{V2}-seed1-4x30-40s") == \
         "dancer synth-data --out data/synth2 --seed 1 --dancers 4 --songs 30 --seconds 40"
@@ -224,8 +224,8 @@ def test_the_cards_reproduce_line_writes_the_same_synthetic_dataset():
 def test_a_resumed_runs_card_reproduces_both_invocations(tmp_path, random_checkpoint_dict):
     """A checkpoint written by `dancer train --resume` holds the last invocation's options; its card
     gives the first run and then the same with --resume, a fresh run's card one train line."""
-    from export.model_card import model_card
-    from export.onnx import export_checkpoint
+    from export.onnx.card import model_card
+    from export.onnx.export import export_checkpoint
     args = {"preset": "small", "max_minutes": 40.0, "resume": False, "seed": 0}
     fresh = dict(random_checkpoint_dict, args=args)
     report = export_checkpoint(fresh, tmp_path / "m.onnx", parity_steps=10)
@@ -239,8 +239,8 @@ def test_a_resumed_runs_card_reproduces_both_invocations(tmp_path, random_checkp
 def test_a_fine_tuned_runs_card_says_where_it_started(tmp_path, random_checkpoint_dict):
     """A run started with --init names its starting checkpoint before its train line; a run from
     random weights says nothing of the kind."""
-    from export.model_card import model_card
-    from export.onnx import export_checkpoint
+    from export.onnx.card import model_card
+    from export.onnx.export import export_checkpoint
     tuned = dict(random_checkpoint_dict, args={"preset": "small", "init": "runs/a/best.pt", "free_run": 100.0})
     report = export_checkpoint(tuned, tmp_path / "m.onnx", parity_steps=10)
     lines = model_card(tuned, None, report, 1).splitlines()

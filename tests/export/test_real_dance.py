@@ -17,7 +17,7 @@ from engine import cli
 from engine.audio_io import write_wav
 from engine.contract import SAMPLE_RATE
 from engine.music import make_stimulus
-from export.data import load_motion
+from export.data.readers import load_motion
 from motion_files import BANDAI
 
 PIECE_FRAMES = 315  # 10.5 s at 30 fps

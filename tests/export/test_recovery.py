@@ -1,4 +1,4 @@
-"""Recovery demonstrations (`dancer train --recovery P`, export/recovery.py): a chosen window becomes
+"""Recovery demonstrations (`dancer train --recovery P`, export/train/recovery.py): a chosen window becomes
 one continuous trajectory from its knock on, a body off its pose that returns, with the root in
 place; the rest of the batch and a run without the option are untouched."""
 
@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from engine.contract import POSE_DIM  # noqa: E402
 from engine.skeleton import INDEX  # noqa: E402
-from export.recovery import RECOVERY_TAU_FRAMES, add_recovery  # noqa: E402
+from export.train.recovery import RECOVERY_TAU_FRAMES, add_recovery  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402
 
 B, T, F = 64, 120, 3

@@ -1,4 +1,4 @@
-"""export.synth: the dataset folder of the contract, its invariants, and couplings visible in the data."""
+"""export.data.synth: the dataset folder of the contract, its invariants, and couplings visible in the data."""
 
 import json
 import os
@@ -10,7 +10,8 @@ import pytest
 from engine import features
 from engine.audio_io import load_audio
 from engine.skeleton import FOOT_JOINTS, INDEX, JOINTS, bone_lengths
-from export import measures, synth
+from export import measures
+from export.data import synth
 from project_files import ROOT
 
 DANCER = ROOT / ".venv" / "bin" / "dancer"

@@ -1,5 +1,5 @@
-"""export.synth_v2: dancers on the music's clock, songs at held-out tempos, and a checkpoint that
-learns to hear more features (export.checkpoint.widen_inputs)."""
+"""export.data.synth_v2: dancers on the music's clock, songs at held-out tempos, and a checkpoint that
+learns to hear more features (export.train.checkpoint.widen_inputs)."""
 
 import json
 
@@ -8,8 +8,8 @@ import pytest
 import soundfile as sf
 
 from engine.contract import FPS
-from export import synth_v2
-from export.tempo_following import follows, tempo_measures
+from export.data import synth_v2
+from export.evaluate.tempo_following import follows, tempo_measures
 from peers import need_program
 
 
@@ -88,7 +88,7 @@ def test_the_dataset_documents_its_beats_tempos_and_ratios(dataset):
 
 
 def test_the_dancers_move_at_a_simple_ratio_of_each_songs_tempo(dataset):
-    """The dominant rhythm of every constant-tempo recording (export/tempo_following.py, the measure
+    """The dominant rhythm of every constant-tempo recording (export/evaluate/tempo_following.py, the measure
     evaluate applies to a model) is a simple ratio of its song's tempo, nearly always: a waltz's arms
     and sway can put the peak of a short recording at 3/2 of the beat (the 60 s set: 90 of 100)."""
     out, m = dataset
@@ -106,7 +106,7 @@ def test_a_widened_checkpoint_starts_as_the_pretrained_function(random_checkpoin
     """--init with --features that add beat_sin, beat_cos: two more inputs with zero weights, so any
     value of them leaves the mixture as the checkpoint's."""
     torch = pytest.importorskip("torch")
-    from export.checkpoint import widen_inputs
+    from export.train.checkpoint import widen_inputs
     from export.model import MDRNN, MDRNNConfig
 
     names = list(random_checkpoint_dict.get("features") or ["pulse_clarity", "flux_low", "flux_high"])
@@ -128,8 +128,8 @@ def test_a_widened_checkpoint_starts_as_the_pretrained_function(random_checkpoin
 def test_evaluate_scores_beat_alignment_against_the_songs_own_beats(dataset):
     """A song with a lead-in and a tempo jump: evaluate's music beats are its MIDI beats (where the
     pulse is clear), not a constant grid from t = 0."""
-    from export.dataset import load_dataset
-    from export.eval_conditions import BEAT_PC_MIN, music_beats
+    from export.data.dataset import load_dataset
+    from export.evaluate.conditions import BEAT_PC_MIN, music_beats
 
     out, m = dataset
     ds = load_dataset(out, progress=False)

@@ -1,4 +1,4 @@
-"""export/tempo_following.py on constructed motion: the dominant rhythm of a swing at a known
+"""export/evaluate/tempo_following.py on constructed motion: the dominant rhythm of a swing at a known
 frequency, the simple ratios of a tempo, and the follow time of a rhythm that switches."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from engine.contract import FPS
-from export import tempo_following as tf
+from export.evaluate import tempo_following as tf
 
 SWING_JOINTS = (3, 4, 5, 7, 8, 9, 13, 14, 18, 19)  # elbows, wrists, hands, knees, ankles
 SWING_AMPLITUDE_M = 0.15

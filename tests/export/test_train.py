@@ -1,4 +1,4 @@
-"""export/train.py through the real `dancer train` command: checkpoints, resume, failure modes, DDP."""
+"""export/train/cli.py through the real `dancer train` command: checkpoints, resume, failure modes, DDP."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from engine import cli
-from export.dataset import load_dataset
+from export.data.dataset import load_dataset
 from project_files import ROOT
 from tiny_dataset import FAST_TRAIN_ARGS, read_metrics as _metrics, train_run as _train, write_tiny_dataset
 
@@ -30,7 +30,7 @@ def tiny(tmp_path_factory):
 
 
 def _load(path: Path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=True)  # what export/onnx.py will do
+    return torch.load(path, map_location="cpu", weights_only=True)  # what export/onnx/export.py will do
 
 
 def _run_cli(*args, env_extra=None):

@@ -63,7 +63,7 @@ def test_every_validation_recording_is_scored_even_a_short_one(tmp_path, capsys)
 
 def test_init_from_an_exported_model_rebuilds_its_weights(tmp_path, random_model_path, random_checkpoint_dict, capsys):
     """The shipped model is an .onnx: --init rebuilds the network from it (checked step by step)."""
-    from export.onnx_import import checkpoint_from_onnx
+    from export.onnx.load import checkpoint_from_onnx
 
     rebuilt = checkpoint_from_onnx(random_model_path)
     for k, v in random_checkpoint_dict["model"].items():
@@ -95,7 +95,7 @@ def test_dropout_acts_in_training_only_and_exports_like_any_checkpoint(base, tmp
     assert train_run(data, tmp_path / "drop", "--epochs", "1", "--dropout", "0.2") == 0
     saved = torch.load(tmp_path / "drop/best.pt", weights_only=True)
     assert saved["config"]["dropout"] == 0.2
-    from export.onnx import export_checkpoint
+    from export.onnx.export import export_checkpoint
     from engine.model import DancerModel
     export_checkpoint(saved, tmp_path / "drop.onnx", parity_steps=30)  # parity against torch in eval mode
     assert DancerModel(tmp_path / "drop.onnx").n_features == 3
@@ -105,8 +105,8 @@ def test_dropout_acts_in_training_only_and_exports_like_any_checkpoint(base, tmp
 def test_velocity_head_trains_exports_and_rebuilds_for_init(tmp_path, capsys):
     """`dancer train --head velocity` writes a velocity checkpoint; its exported model says so in its
     metadata, and --init rebuilds the same network from the .onnx (delay line and all)."""
-    from export.onnx import export_checkpoint
-    from export.onnx_import import checkpoint_from_onnx
+    from export.onnx.export import export_checkpoint
+    from export.onnx.load import checkpoint_from_onnx
 
     data = write_tiny_dataset(tmp_path / "d", frames=120)
     assert train_run(data, tmp_path / "run", "--epochs", "1", "--head", "velocity") == 0

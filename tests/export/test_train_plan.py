@@ -1,4 +1,4 @@
-"""`dancer train` says what it will do (export/train_plan.py): the plan of the teacher-forced run and
+"""`dancer train` says what it will do (export/train/plan.py): the plan of the teacher-forced run and
 each free-run stage with its epochs, printed with an estimate of the whole time before the first
 update; the stages announced are the stages run; timing the updates leaves the run unchanged."""
 
@@ -14,10 +14,10 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from engine import cli  # noqa: E402
-from export import train_loop  # noqa: E402
-from export.dataset import SequenceDataset, fit_norms, load_dataset  # noqa: E402
-from export.free_run_stages import STAGES  # noqa: E402
-from export.train_plan import OverallProgress, Timings, make_plan, windows_in  # noqa: E402
+from export.train import loop as train_loop  # noqa: E402
+from export.data.dataset import SequenceDataset, fit_norms, load_dataset  # noqa: E402
+from export.train.free_run_stages import STAGES  # noqa: E402
+from export.train.plan import OverallProgress, Timings, make_plan, windows_in  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402
 
 PHASE_LINE = re.compile(r"^  (teacher-forced|free-run stage (\d+) of (\d+)): "

@@ -1,5 +1,5 @@
-"""The closed-loop training options of `dancer train`: drift noise (export/pose_noise.py), the GEN-frame
-loss (export/autocondition.py), the closed-loop check (export/closed_loop.py), and the body range a
+"""The closed-loop training options of `dancer train`: drift noise (export/train/pose_noise.py), the GEN-frame
+loss (export/train/autocondition.py), the closed-loop check (export/train/closed_loop.py), and the body range a
 checkpoint carries."""
 
 from __future__ import annotations
@@ -11,7 +11,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from export import autocondition, closed_loop, pose_noise  # noqa: E402
+from export.train import autocondition
+from export.train import closed_loop
+from export.train import pose_noise  # noqa: E402
 from export.model import mdn_nll_sum  # noqa: E402
 
 

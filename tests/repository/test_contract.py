@@ -149,13 +149,13 @@ def test_every_engine_module_imports_without_torch():
 
 
 def _needs_training_stack(name: str) -> bool:
-    """'torch', 'onnx.helper', 'export.onnx', "pytest.importorskip('onnx')" -> True; 'onnxruntime' -> False."""
+    """'torch', 'onnx.helper', 'export.onnx.export', "pytest.importorskip('onnx')" -> True; 'onnxruntime' -> False."""
     import re
     return bool(re.search(r"\b(torch|onnx|export)\b(?!runtime)", name))
 
 
 def test_the_training_stack_check_tells_them_apart():
-    assert all(map(_needs_training_stack, ["torch", "onnx.helper", "export.onnx", "pytest.importorskip('onnx')"]))
+    assert all(map(_needs_training_stack, ["torch", "onnx.helper", "export.onnx.export", "pytest.importorskip('onnx')"]))
     assert not any(map(_needs_training_stack, ["onnxruntime", "engine.model", "numpy"]))
 
 

@@ -66,7 +66,7 @@ def test_wheel_carries_the_page_and_the_model_it_was_built_with(built):
         assert sha256(zf.read("engine/shipped/default.onnx")) == sha256(MODEL.read_bytes())
         top = {name.split("/")[0] for name in names}
         assert top == {"engine", "export", wheel.name.split("-py3")[0] + ".dist-info"}, top
-        assert "engine/cli.py" in names and "export/train.py" in names
+        assert "engine/cli.py" in names and "export/train/cli.py" in names
         meta = zf.read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
         entry = zf.read(next(n for n in names if n.endswith(".dist-info/entry_points.txt"))).decode()
     assert "dancer = engine.cli:main" in entry

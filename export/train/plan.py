@@ -1,9 +1,9 @@
 """What `dancer train` will do, said before it starts, and one progress bar for the whole command.
 
 The plan has one phase per part of the command: the teacher-forced run (its --epochs, or the share
-of --max-minutes that bounds it) and each free-run stage of export/free_run_stages.py (its epochs,
+of --max-minutes that bounds it) and each free-run stage of export/train/free_run_stages.py (its epochs,
 window and free-run length, its share of --max-minutes). Its time is an estimate from updates timed
-on this machine before the run (export/train_loop.py's `probe_timings`, on a copy of the model, the
+on this machine before the run (export/train/loop.py's `probe_timings`, on a copy of the model, the
 random streams put back): a teacher-forced update, free-run rollouts (their unscored and scored frames) and the end
 of an epoch (validation, the closed-loop check, the checkpoints and the learning curve), scaled to
 each phase's windows and free runs; each stage's start-up is taken to be the run's own (from its
@@ -20,14 +20,14 @@ import math
 from dataclasses import dataclass, field
 
 from engine.contract import FPS
-from export.free_run_stages import STAGE_STRIDE, stage_args
+from export.train.free_run_stages import STAGE_STRIDE, stage_args
 
 PROBE_UPDATES = 3  # timed teacher-forced updates (after one untimed, which warms caches and the optimiser state)
 
 
 @dataclass
 class Timings:
-    """Seconds measured on this machine (export/train_loop.py, probe_timings)."""
+    """Seconds measured on this machine (export/train/loop.py, probe_timings)."""
 
     update_s: float  # one update of the run as configured (its windows of seq_len frames, its batch)
     seq_len: int  # the frames per window that update_s was measured with
@@ -72,7 +72,7 @@ class Plan:
 
 
 def windows_in(frame_counts: list[int], seq_len: int, stride: int) -> int:
-    """Training windows of seq_len frames every stride frames (export/dataset.py's SequenceDataset)."""
+    """Training windows of seq_len frames every stride frames (export/data/dataset.py's SequenceDataset)."""
     return sum(len(range(0, n - seq_len, stride)) for n in frame_counts)
 
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from engine.contract import MODES
-from export import eval_measures as em
-from export.eval_conditions import CONDITION_LABELS, CONDITIONS
-from export.eval_report import spread_mean
+from export.evaluate import measures as em
+from export.evaluate.conditions import CONDITION_LABELS, CONDITIONS
+from export.evaluate.report import spread_mean
 
 
 def draw_pictures(out: Path, real: np.ndarray, motions: dict, report: dict, metrics: list[dict],

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.contract import FPS, SAMPLE_RATE
-from export import eval_measures as em
+from export.evaluate import measures as em
 
 CONDITIONS = ("own", "unseen", "noise", "silence")
 CONDITION_LABELS = {"own": "own music", "unseen": "unseen song", "noise": "white noise", "silence": "silence"}
@@ -127,10 +127,10 @@ def beat_periods(dataset, stimuli: dict[str, list[str]]) -> dict[str, list[float
 
 
 def stimulus_tempo_changes(dataset, stimuli: dict[str, list[str]]) -> dict[str, list[list[tuple]]]:
-    """{condition: each recording's stimulus's tempo changes}: export/tempo_following.py's
+    """{condition: each recording's stimulus's tempo changes}: export/evaluate/tempo_following.py's
     tempo_changes of the stimulus's `tempo_segments` (the corpus's tempo map, docs/corpus.md, in
     the manifest's stimuli or the package's), [] for a song of one tempo or none."""
-    from export.tempo_following import tempo_changes
+    from export.evaluate.tempo_following import tempo_changes
 
     return {c: [tempo_changes(stimulus_info(dataset, name).get("tempo_segments")) for name in names]
             for c, names in stimuli.items()}

@@ -13,8 +13,8 @@ import numpy as np
 
 from engine.contract import MODES
 from engine.errors import UsageError
-from export.eval_conditions import CONDITION_LABELS, CONDITIONS
-from export.eval_scores import MEASURE_KEYS_BASE, NLL_BLOCK_S
+from export.evaluate.conditions import CONDITION_LABELS, CONDITIONS
+from export.evaluate.scores import MEASURE_KEYS_BASE, NLL_BLOCK_S
 
 
 def read_training_metrics(model, model_path: Path, metrics_path: str | None) -> list[dict]:
@@ -75,7 +75,7 @@ def headline(report: dict) -> dict:
 
 
 def tempo_headline(entry: dict) -> dict:
-    """A mode entry's tempo-following figures (export/tempo_following.py), None where not measured
+    """A mode entry's tempo-following figures (export/evaluate/tempo_following.py), None where not measured
     (no tempo, no change, or a report written before they were): the fraction of runs whose dominant
     rhythm follows the tempo, the mean distance to the nearest simple ratio, the fraction of tempo
     changes followed and the mean seconds to follow one."""

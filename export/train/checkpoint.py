@@ -53,7 +53,7 @@ def load_init(path: str) -> dict:
     if not p.is_file():
         raise UsageError(f"--init: {p} does not exist (a RUN_DIR/best.pt of dancer train, or a model .onnx)")
     if p.suffix.lower() == ".onnx":  # e.g. the shipped models/default.onnx: weights rebuilt and checked
-        from export.onnx_import import checkpoint_from_onnx
+        from export.onnx.load import checkpoint_from_onnx
 
         return checkpoint_from_onnx(p)
     try:

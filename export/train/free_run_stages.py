@@ -1,5 +1,5 @@
 """The closed-loop finish of `dancer train` (--free-run-stages N): once the teacher-forced run ends,
-the model is fine-tuned with the free-run loss (export/free_run_loss.py) in stages that reach ever
+the model is fine-tuned with the free-run loss (export/train/free_run_loss.py) in stages that reach ever
 further into its own dance, each starting from the last one's best checkpoint:
 
 1. two epochs of free runs 8.7 s long from a true moment of each 10 s training window (140 frames
@@ -33,9 +33,9 @@ import shutil
 from pathlib import Path
 
 from engine.contract import FPS
-from export.free_run_loss import HEAR_OTHER
+from export.run_files import FINAL_NAME
+from export.train.free_run_loss import HEAR_OTHER
 
-FINAL_NAME = "final.pt"
 TEACHER_SHARE = 0.58  # of --max-minutes: the shipped model's chain ran 80 minutes teacher-forced, 57 in the stages
 STAGE_WEIGHT = 100.0  # --free-run of every stage
 STAGE_STRIDE = 60  # frames between training windows in the stages (the teacher-forced run's default: 30)

@@ -22,7 +22,7 @@
    a Y-up file that faces +Z, left side +X (the usual BVH frame) into the contract's frame (Z up,
    facing +Y, right side +X): (x, y, z) -> (-x, z, y), a proper rotation (det +1).
 4. Map markers to the 22 joints: `mapping` (a dict or a JSON file path) or `layout` (a preset name
-   of export/layouts.py) joint -> marker | [markers] | {marker: weight}. Weights form a weighted mean
+   of export/data/layouts.py) joint -> marker | [markers] | {marker: weight}. Weights form a weighted mean
    sum(w_i * p_i) / sum(w_i); a negative weight extrapolates: {"Hand_L": 1.35, "LowerArm_L": -0.35}
    is the wrist plus 0.35 of the forearm, a hand centre the file does not have. The weights must sum
    to more than zero. Names match case-insensitively and without a namespace ("mixamorig:Hips" ==
@@ -542,7 +542,7 @@ def load_motion_info(path, fps: float = FPS, mapping=None, layout: str | None = 
     (joint -> {marker: weight}, None for NPY/NPZ), "height_m" (standing height), "frames_in"}.
     `rate_hz` overrides the file's frame rate (NPY/NPZ have none: default `fps`).
     """
-    from export import layouts
+    from export.data import layouts
 
     path = Path(path)
     suffix = path.suffix.lower()

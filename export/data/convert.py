@@ -3,7 +3,7 @@
 MOTION is any motion file the project writes (`dancer generate`, `dancer run --record`, a dataset's
 motion/*.npy: (T, 22, 3) or (T, 66) float metres, Z up, 30 Hz; .npz with a `poses` or `motion`
 array), read as it is, so a travelling root keeps its travel. Files the dataset importer reads
-(Qualisys TSV, C3D, BVH) go through export.data.load_motion: mapped to the 22 joints, resampled to
+(Qualisys TSV, C3D, BVH) go through export.data.readers.load_motion: mapped to the 22 joints, resampled to
 30 Hz and root-centred, as a dataset would hold them. The skeleton is the motion's mean bone
 lengths (a model's output has constant ones), or `--model M.onnx`'s (the lengths its bone lock keeps).
 """
@@ -34,7 +34,7 @@ def read_array_motion(path: str) -> np.ndarray:
     """A .npy/.npz motion as it is stored (no centring): -> (T, 22, 3) float64 metres, or UsageError."""
     from engine.bvh import check_motion
 
-    from export.data import read_stored_array
+    from export.data.readers import read_stored_array
 
     if not os.path.isfile(path):
         raise UsageError(f"{path}: no such file")
@@ -49,7 +49,7 @@ def read_motion(path: str) -> np.ndarray:
     if path.lower().endswith(ARRAY_SUFFIXES):
         return read_array_motion(path)
     from engine.bvh import check_motion
-    from export.data import load_motion
+    from export.data.readers import load_motion
     return check_motion(load_motion(path), path)
 
 

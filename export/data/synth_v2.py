@@ -1,6 +1,6 @@
 """`dancer synth-data` version 2: dancers on the music's clock, to instrument recordings.
 
-Version 1 (export/synth.py) has four tempos (75-140 BPM) of synthesised tones and a dancer whose
+Version 1 (export/data/synth.py) has four tempos (75-140 BPM) of synthesised tones and a dancer whose
 own oscillator is pulled to a constant tempo grid: a model can memorise four rhythms. Here:
 
 - **Music**: songs rendered from MIDI with FluidSynth and the General MIDI soundfont (the corpus
@@ -20,7 +20,7 @@ own oscillator is pulled to a constant tempo grid: a model can memorise four rhy
   within a second or two), its phase pulled to the beat with strength BEAT_PULL_RAD_S x
   (PULL_FLOOR + body drive); without a beat it runs free at the dancer's own rate. The joint angles,
   the drives (pulse clarity -> body, flux_high -> hands and head, flux_low -> bounce) and the
-  couplings are version 1's (export/synth.py `dance`, the same COUPLINGS and measured r).
+  couplings are version 1's (export/data/synth.py `dance`, the same COUPLINGS and measured r).
 
 The manifest documents each coupling as version 1 does, each recording's tempo ratios
 ("tempo_ratios"), each song's beats, tempo segments and meter (manifest "stimuli"), and declares an
@@ -46,7 +46,7 @@ from export.corpus.degrade import OUT_SAMPLE_RATE_HZ, resample
 from export.corpus.nobeat import sustained_chord, white_noise
 from export.corpus.render import check_tools, normalise_peak, write_pcm16
 from export.corpus.styles import STYLES
-from export.synth import (COUPLINGS, _ou, coupling_summary, dance, dancer_style, drive_ranges, drives,
+from export.data.synth import (COUPLINGS, _ou, coupling_summary, dance, dancer_style, drive_ranges, drives,
                           measured_couplings, stimulus_features)
 
 DATASET_VERSION = "synth-v2"
@@ -302,14 +302,14 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
     manifest = {
         "id": f"{DATASET_VERSION}-seed{seed}-{dancers}x{songs}-{seconds:g}s",
         "version": 2, "seed": seed, "fps": FPS, "joints": list(JOINTS), "sample_rate": SAMPLE_RATE,
-        "seconds": seconds, "generator": "export/synth_v2.py", "recordings": recordings,
+        "seconds": seconds, "generator": "export/data/synth_v2.py", "recordings": recordings,
         "splits": {k: sum(1 for r in recordings if r["split"] == k) for k in SPLITS},
         "couplings": coupling_summary(per_coupling),
         "tempo": {"range_bpm": list(TEMPO_RANGE_BPM), "held_out_bpm": list(HELD_OUT_TEMPOS_BPM),
                   "held_out_band": HELD_OUT_BAND, "step_ratios": list(STEP_RATIOS),
                   "preferred_rate_hz": list(PREFERRED_RATE_HZ), "follow_tau_s": FOLLOW_TAU_S,
                   "description": "each dancer bounces at the ratio of the song's initial tempo closest to its "
-                                 "preferred rate; a phase-locked loop on the MIDI beats (export/synth_v2.py)"},
+                                 "preferred rate; a phase-locked loop on the MIDI beats (export/data/synth_v2.py)"},
         "beat_locking": {"feature": "the song's MIDI beats", "pull_rad_s": BEAT_PULL_RAD_S, "pull_floor": PULL_FLOOR,
                          "description": "step phase pulled to steps_per_beat x the beat phase with strength "
                                         "pull_rad_s * (pull_floor + body drive); bounce deepest on the dancer's beat"},

@@ -1,5 +1,5 @@
 """`dancer train`: fit the LSTM-MDN on a dataset folder. This module is the command: its options,
-their checks and main(); the run itself is export/train_loop.py.
+their checks and main(); the run itself is export/train/loop.py.
 
     dancer train --data DIR --preset small|paper --out RUN_DIR [--epochs N] [--patience 10]
                  [--auto-condition GT,GEN [--auto-condition-warmup EPOCHS]] ...
@@ -7,21 +7,21 @@ their checks and main(); the run itself is export/train_loop.py.
                  (fine-tune: the checkpoint's weights, config and normalisation; a fresh optimiser)
     torchrun --nproc-per-node N -m engine.cli train --data DIR ...   (the same command, distributed)
 
-Before its first update it prints its plan (export/train_plan.py): the teacher-forced run's epochs
+Before its first update it prints its plan (export/train/plan.py): the teacher-forced run's epochs
 (or its share of --max-minutes), each free-run stage's epochs, and an estimate of the whole time
 from a few updates timed on this machine; one progress bar with its ETA then covers the whole
 command, stages included.
 
 Writes RUN_DIR/best.pt (lowest validation NLL), last.pt (end of the latest epoch; --resume continues
 from it), metrics.csv (epoch, train_nll, val_nll, val_nll_shuffled_audio, val_gen_hand_flux_r, seconds)
-and learning_curve.png (export/checkpoint.py, export/train_metrics.py); with the free-run stages
+and learning_curve.png (export/train/checkpoint.py, export/train/metrics.py); with the free-run stages
 (the residual head's default) also RUN_DIR/stages/K/ (each a run folder like RUN_DIR) and
 RUN_DIR/final.pt, the last stage's best: the model to export. NLL is nats per frame
 (summed over the 66 pose coordinates, normalised units).
 
 `val_nll_shuffled_audio` scores the validation recordings with another validation recording's
 audio features: the gap to `val_nll` is what the audio is worth to the model (> 0: it listens).
-The `val_gen_*` columns are the closed-loop check (export/closed_loop.py): after each epoch the
+The `val_gen_*` columns are the closed-loop check (export/train/closed_loop.py): after each epoch the
 model dances on its own samples from a short prime of validation recordings while hearing their
 features (and, as the control, another recording's); empty when the recordings are too short.
 
@@ -32,17 +32,17 @@ velocity is the baseline to beat; its --pose-noise defaults to 0 (models/default
 --auto-condition GT,GEN (Zhou et al. 2018): in every training sequence, GT frames whose input pose
 is the truth alternate with GEN frames whose input pose is the model's own prediction from the
 previous frame, so the model learns to recover from its own errors and must use the audio to know
-where the dance goes (export/autocondition.py). --auto-condition-warmup E ramps GEN from 0 to its
+where the dance goes (export/train/autocondition.py). --auto-condition-warmup E ramps GEN from 0 to its
 value linearly over the first E epochs' worth of updates.
 
---recovery P (export/recovery.py; default 0.5 with the residual head, 0 with the velocity head): in
+--recovery P (export/train/recovery.py; default 0.5 with the residual head, 0 with the velocity head): in
 that fraction of the windows the body is knocked off its pose at a random frame and the window
 shows it returning, so the model sees poses a little off the dance and how they come back.
 Measured against the same recipe without it (40 minutes on the six-dancer set): every music
 coupling at 0.69-0.85x the dataset's r instead of 0.27-0.88x, at the same speeds, FID_k 1.8-3.0x
 instead of 1.5-1.9x (models/default.md, "Why the bare model falls").
 
---free-run W (export/free_run_loss.py; default 0, off): each update the model also dances alone,
+--free-run W (export/train/free_run_loss.py; default 0, off): each update the model also dances alone,
 fed its own draws put back on the skeleton as the engine's bone lock does, for --free-run-lead
 frames unscored and then --free-run-frames scored: per second and body part its speed against the
 dancer's over the same music, and how far its body measures and coordinates leave the training
@@ -55,7 +55,7 @@ their body and place are scored where no dancer danced to what they hear). Only 
 (not under torchrun). Fine-tuning the previous default with it made the shipped model's bare
 10-minute runs stable (models/default.md, "A bare model that keeps dancing").
 
---free-run-stages N (export/free_run_stages.py; default all 4 for the residual head, none with
+--free-run-stages N (export/train/free_run_stages.py; default all 4 for the residual head, none with
 --head velocity, with --free-run or under torchrun): once the run ends, it is fine-tuned with the
 free-run loss in stages that reach ever further into the model's own dance (8.7 s from 10 s
 windows, 35 s from 40 s windows, carried on for minutes, then hearing other sounds too; the chain
@@ -92,12 +92,12 @@ import sys
 import torch
 
 from engine.errors import UsageError
-from export.autocondition import parse_auto_condition
+from export.train.autocondition import parse_auto_condition
 from export.model import PRESETS
-from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, HEAR_OTHER, WARMUP_FRAMES
-from export.free_run_stages import FINAL_NAME, STAGES, TEACHER_SHARE
-from export.recovery import RECOVERY_FRACTION
-from export.train_loop import train
+from export.train.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, HEAR_OTHER, WARMUP_FRAMES
+from export.train.free_run_stages import FINAL_NAME, STAGES, TEACHER_SHARE
+from export.train.recovery import RECOVERY_FRACTION
+from export.train.loop import train
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -162,7 +162,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "coordinate's per-frame change; targets stay clean (default 0: off)")
     parser.add_argument("--recovery", type=float, default=None, metavar="P",
                         help="the fraction of training windows in which the body is knocked off its pose at a random "
-                             f"frame and shown returning (export/recovery.py), so the model learns to come back "
+                             f"frame and shown returning (export/train/recovery.py), so the model learns to come back "
                              f"(default {RECOVERY_FRACTION:g}; 0 with the velocity head, where it is unmeasured)")
     _add_free_run_arguments(parser)
     parser.add_argument("--select", choices=("nll", "free-run"), default="nll",
@@ -170,7 +170,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "free-run score of the closed-loop check")
     parser.add_argument("--yaw-augment", action=argparse.BooleanOptionalAction, default=False,
                         help="rotate every training window about the vertical by a random angle, and fit the pose "
-                             "range over every heading (export/augment.py)")
+                             "range over every heading (export/data/augment.py)")
     parser.add_argument("--auto-condition-feed", choices=("mean", "sample"), default="mean",
                         help="what a GEN frame is fed: the most likely component's mean plus pose noise "
                              "(default), or a draw from the mixture as generation feeds back")
@@ -183,11 +183,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """The free-run loss's options (export/free_run_loss.py)."""
+    """The free-run loss's options (export/train/free_run_loss.py)."""
     parser.add_argument("--free-run", type=float, default=0.0, metavar="W",
                         help="weight of the free-run loss: each update the model also dances alone, fed its own "
                              "draws on the skeleton, scored on its per-second part speeds against the dancer's and "
-                             "its body shape and place against the training ranges (export/free_run_loss.py; "
+                             "its body shape and place against the training ranges (export/train/free_run_loss.py; "
                              "default 0: off; the shipped model's fine-tune: 100)")
     parser.add_argument("--free-run-body", type=float, default=BODY_WEIGHT, metavar="B",
                         help="the free-run loss's body and range term per metre of excess, against its speed term "
@@ -204,7 +204,7 @@ def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--free-run-stages", type=int, default=None, metavar="N",
                         help="after the run, fine-tune it with the free-run loss in N stages that reach ever further "
                              "into the model's own dance, into OUT/stages/1..N, the last one's best written to "
-                             f"OUT/{FINAL_NAME}, the model to export (export/free_run_stages.py; default: all "
+                             f"OUT/{FINAL_NAME}, the model to export (export/train/free_run_stages.py; default: all "
                              f"{len(STAGES)} for the residual head, none with --head velocity, with --free-run or "
                              "under torchrun; 0: none)")
     parser.add_argument("--free-run-hear", type=float, default=HEAR_OTHER, metavar="P",
@@ -288,7 +288,7 @@ def main(args: argparse.Namespace) -> int:
         torch.use_deterministic_algorithms(deterministic)
 
 
-if __name__ == "__main__":  # torchrun --nproc-per-node N export/train.py --data ... (same arguments)
+if __name__ == "__main__":  # torchrun --nproc-per-node N export/train/cli.py --data ... (same arguments)
     _parser = argparse.ArgumentParser(prog="dancer train")
     add_arguments(_parser)
     try:

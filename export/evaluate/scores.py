@@ -1,7 +1,7 @@
 """The scores of `dancer evaluate`: the motion measures of every run, the recordings' own figures
 they are read against, the follow-mode likelihoods and the trivial predictors.
 
-Measures are defined in export/eval_measures.py; the couplings use export/measures.py, the same
+Measures are defined in export/evaluate/measures.py; the couplings use export/measures.py, the same
 code that measured the dataset's true couplings. A spread entry is em.spread's {mean, std, ...}
 over recordings x seeds.
 """
@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from engine.contract import FEATURE_NAMES, FPS, JOINT_SHAPE, MODES
-from export import eval_measures as em
-from export.eval_conditions import CONDITIONS
+from export.evaluate import measures as em
+from export.evaluate.conditions import CONDITIONS
 from export.measures import MEASURES, coupling_r
-from export.tempo_following import change_measures, tempo_measures
+from export.evaluate.tempo_following import change_measures, tempo_measures
 
 # Seconds per block for the spread of NLL within recordings, and the independent units of the
 # listening verdict: a dance's NLL is correlated over seconds (phrases, tempo), so 10 s blocks
@@ -26,7 +26,7 @@ def motion_measures(motion: np.ndarray, features: np.ndarray, reference: np.ndar
                     couplings: list[dict], start: int, period_s: float | None, changes=()) -> dict:
     """Every per-motion measure. motion/reference (T, 22, 3) metres, features (T, 3) raw; frames >= start.
     period_s: the music's beat period (None without a tempo); changes: its tempo changes
-    (export/tempo_following.py's tempo_changes, on the song's clock, frame 0 at 0 s)."""
+    (export/evaluate/tempo_following.py's tempo_changes, on the song's clock, frame 0 at 0 s)."""
     offbeat_s = _half_beat(period_s)
 
     seg = motion[start:]

@@ -5,7 +5,7 @@ place; the weights and every other metadata key stay as they are.
 For models exported before `body_range` carried `mean_shape` (such a model's keeper pulls towards
 its prime's mean shape): run it on the dataset the model was trained on.
 
-    python -m export.refit_body models/default.onnx data/synth
+    python -m export.onnx.refit models/default.onnx data/synth
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ def refit_body_range(model_path, data_dir) -> dict:
     not a dancer model or a dataset without training recordings)."""
     import onnx
 
-    from export.dataset import load_dataset
-    from export.onnx import write_metadata
+    from export.data.dataset import load_dataset
+    from export.onnx.export import write_metadata
 
     path = Path(model_path)
     try:
@@ -47,7 +47,7 @@ def refit_body_range(model_path, data_dir) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m export.refit_body", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m export.onnx.refit", description=__doc__.splitlines()[0])
     parser.add_argument("model", help="the ONNX model to update in place")
     parser.add_argument("data", help="the dataset folder it was trained on")
     args = parser.parse_args(argv)

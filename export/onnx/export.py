@@ -40,6 +40,7 @@ from engine.contract import (BATCH_AXIS, BEAT_FEATURE_NAMES, FEATURE_NAMES, FORM
                              METADATA_KEY, POSE_DIM, SAMPLE_RATE, graph_names)
 from engine.errors import UsageError
 from engine.normalise import fit_feature_norm
+from export.onnx.card import head_name, write_model_card
 
 DEFAULT_OPSET = 17
 MIN_OPSET = 17
@@ -228,14 +229,6 @@ def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
                          "features": None if prime.get("features") is None
                          else np.asarray(prime["features"], float).tolist()}
     return meta
-
-
-def head_name(cfg: dict) -> str:
-    """How the mixture means are expressed: "velocity" (offsets from constant-velocity extrapolation),
-    "residual" (from the input pose) or "absolute" (export/model.py)."""
-    if cfg.get("velocity"):
-        return "velocity"
-    return "residual" if cfg.get("residual") else "absolute"
 
 
 def _json_number(value):
@@ -480,7 +473,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from export.model_card import write_model_card
 
     checkpoint = load_checkpoint(args.checkpoint)
     _check_checkpoint(checkpoint, str(args.checkpoint))

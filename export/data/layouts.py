@@ -1,6 +1,6 @@
 """Layout presets: how common marker sets and BVH joint-name families map to the contract's 22 joints.
 
-A layout is joint -> marker | {marker: weight} (export/data.py's mapping format: a weighted mean,
+A layout is joint -> marker | {marker: weight} (export/data/readers.py's mapping format: a weighted mean,
 negative weights extrapolate). Names match case-insensitively and without a "namespace:" prefix, so
 "mixamo" also reads files whose joints are plain "Hips", "LeftArm" ... End Sites are named
 "PARENT_end" by the BVH reader.
@@ -91,7 +91,7 @@ def _key(marker: str) -> str:
 
 
 def detect(marker_names) -> str | None:
-    """The first layout whose every marker the file has (names compared as export.data does), else None."""
+    """The first layout whose every marker the file has (names compared as export.data.readers does), else None."""
     have = {_key(m) for m in marker_names}
     for name in LAYOUTS:
         if all(_key(m) in have for m in _names_needed(name)):

@@ -13,8 +13,8 @@ import numpy as np
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
 from engine.loop import ResetGlide, good_poses, lock_bones, range_bounds_m
 from engine.normalise import pose_to_unit
-from export import eval_measures as em
-from export.eval_conditions import CONDITIONS
+from export.evaluate import measures as em
+from export.evaluate.conditions import CONDITIONS
 
 
 def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarray, gen_prime: np.ndarray,

@@ -7,7 +7,7 @@ engine.music, including `unseen` and `noise` (not danced to; for evaluation).
 How a recording is made (one dancer, one stimulus, one take):
 
 1. Features: `engine.features.extract` on the wav *as written* (so DIR/features computed later by
-   export/dataset.py are the same numbers), aligned to the motion frames with `align_to_frames`.
+   export/data/dataset.py are the same numbers), aligned to the motion frames with `align_to_frames`.
 2. Drives (0..1), each a *lagged causal* response to one feature, as a body responds (Burger et al.
    2013): the normalised feature delayed by `lag_s`, then a first-order low-pass with `tau_s`, so
    the dancer reacts within a few hundred ms and then keeps the new energy.
@@ -200,7 +200,7 @@ def dance(feats: np.ndarray, tempo_bpm: float | None, style: dict, ranges: dict,
     """One take. feats (T, 3) raw aligned features. Returns (world motion (T, 22, 3), root-centred (T, 22, 3)).
 
     phase, bar_phase (T,) radians: version 2's beat-locked step phase (0 mod 2 pi on the dancer's
-    beat) and bar phase (export/synth_v2.py); None: version 1's own oscillator and no bar sway.
+    beat) and bar phase (export/data/synth_v2.py); None: version 1's own oscillator and no bar sway.
     With `phase`, style["arm_ratio"] (1 or 0.5) is how many arm swings the dancer makes a bounce."""
     n = len(feats)
     d = drives(feats, ranges)
@@ -355,7 +355,7 @@ def write_dataset(out_dir, seed: int = 0, seconds: float = 60.0, dancers: int = 
     manifest = {
         "id": f"{DATASET_VERSION}-seed{seed}-{dancers}x{len(stimuli)}x{takes}-{seconds:g}s",
         "seed": seed, "fps": FPS, "joints": list(JOINTS), "sample_rate": SAMPLE_RATE,
-        "seconds": seconds, "generator": "export/synth.py",
+        "seconds": seconds, "generator": "export/data/synth.py",
         "recordings": recordings,
         "splits": {k: sum(1 for r in recordings if r["split"] == k) for k in SPLITS},
         "couplings": couplings,
@@ -376,7 +376,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="dataset folder to write")
     parser.add_argument("--version", type=int, choices=(1, 2), default=2,
                         help="2 (default): songs rendered from MIDI at 60-180 BPM, dancers on the beat "
-                             "(export/synth_v2.py); 1: the four-tempo set of synthesised tones (this module)")
+                             "(export/data/synth_v2.py); 1: the four-tempo set of synthesised tones (this module)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--seconds", type=float, default=60.0, help="length of every recording")
     parser.add_argument("--dancers", type=int, default=None, help="dancers (default 6; version 1: 3)")
@@ -388,7 +388,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.version == 2:
-        from export import synth_v2
+        from export.data import synth_v2
 
         out = synth_v2.write_dataset(args.out, seed=args.seed, seconds=args.seconds,
                                      dancers=6 if args.dancers is None else args.dancers, songs=args.songs)

@@ -12,14 +12,21 @@ import re
 import shlex
 from pathlib import Path
 
-from export.free_run_stages import FINAL_NAME
-from export.onnx import head_name
+from export.run_files import FINAL_NAME
 
 HEAD_WORDS = {"velocity": "mean relative to constant-velocity extrapolation (the first layer's last 66 "
                            "state units are a delay line holding the previous pose)",
               "residual": "mean relative to the input pose", "absolute": "absolute mean"}
 # train.py arguments that are not worth repeating on the reproduce line
 _SKIP_ARGS = {"data", "out", "resume", "device", "threads", "stage", "stage_count", "stage_of"}
+
+
+def head_name(cfg: dict) -> str:
+    """How the mixture means are expressed: "velocity" (offsets from constant-velocity extrapolation),
+    "residual" (from the input pose) or "absolute" (export/model.py)."""
+    if cfg.get("velocity"):
+        return "velocity"
+    return "residual" if cfg.get("residual") else "absolute"
 
 
 def _synth_command(dataset_id: str) -> str:
@@ -123,7 +130,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
                   f"{_fmt(r.get('val_gen_speed_ratio'), 2)} | {_fmt(r.get('seconds'), 0)} |" for r in rows]
         lines += ["", "A shuffled-audio NLL equal to the val NLL means the model's next-pose prediction does not "
                       "use the audio (docs/audio-matters.md). The free-run columns are the closed-loop check "
-                      "(export/closed_loop.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
+                      "(export/train/closed_loop.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
                       "the fraction of frames within the engine's divergence margin and its speed over the "
                       "recording's."]
     lines += _reproduce_lines(args, dataset, data_dir, run_name, out, "int8" in parity)
@@ -132,7 +139,7 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
 
 def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, out: Path, int8: bool) -> list[str]:
     """The card's Reproduce section: the data, the train command(s) and the export."""
-    # a free-run stage (export/free_run_stages.py) reproduces as the one command that ran it
+    # a free-run stage (export/train/free_run_stages.py) reproduces as the one command that ran it
     origin = dict(args.get("stage_of") or args)
     train_line = _train_command(origin, data_dir, run_name)
     checkpoint_name = "best.pt" if not args.get("stage") else \
@@ -149,7 +156,7 @@ def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, ou
         train_line,
         # a resumed run's checkpoint holds the last invocation's options, which the first one shared
         *([train_line + " --resume"] if origin.get("resume") else []),
-        *([f"# the model is its free-run stage {args['stage']}'s best (export/free_run_stages.py)"]
+        *([f"# the model is its free-run stage {args['stage']}'s best (export/train/free_run_stages.py)"]
           if args.get("stage") else []),
         f"dancer export {run_name}/{checkpoint_name} --out {out.as_posix()}" + (" --int8" if int8 else ""),
         "```",

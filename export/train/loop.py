@@ -1,6 +1,6 @@
 """One `dancer train` run, top to bottom: data, model and optimiser, the epoch loop (the updates and
 their loss), the validation NLL, and after each epoch the closed-loop check, the checkpoints and
-the metrics. The command's options and what they mean: export/train.py.
+the metrics. The command's options and what they mean: export/train/cli.py.
 
 Determinism: same seed, same thread count, same device -> the same run, bit for bit on CPU, and
 --resume continues it exactly (the learning rate is a function of the epoch, the torch RNG state
@@ -27,17 +27,17 @@ from torch import nn
 from engine import normalise
 from engine.contract import FEATURE_NAMES, FPS, MANIFEST_NAME, POSE_DIM
 from engine.errors import UsageError
-from export import closed_loop, distributed, free_run_stages
-from export.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
+from export.train import closed_loop, distributed, free_run_stages
+from export.train.autocondition import (AutoconditionedRollout, closed_loop_loss, gen_frames_at, gen_mask, held_spread_loss,
                                   parse_auto_condition)
-from export.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint, widen_inputs
-from export.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
+from export.train.checkpoint import load_init, load_resume, log_init_range, run_facts, save_checkpoint, widen_inputs
+from export.data.dataset import Dataset, Norms, SequenceDataset, fit_norms, load_dataset, with_features_of
 from export.model import MDRNN, PRESETS, MDRNNConfig, count_parameters, mdn_nll_sum
-from export.pose_noise import add_pose_noise, drift_step_scale
-from export.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms, pool_sounds
-from export.recovery import RECOVERY_FRACTION, add_recovery
-from export.train_metrics import plot_learning_curve, read_metrics, write_metrics
-from export.train_plan import PROBE_UPDATES, OverallProgress, Plan, Timings, make_plan, plan_lines
+from export.train.pose_noise import add_pose_noise, drift_step_scale
+from export.train.free_run_loss import BLOCK_FRAMES, BODY_WEIGHT, FreeRunPool, FreeRunScore, free_run_terms, pool_sounds
+from export.train.recovery import RECOVERY_FRACTION, add_recovery
+from export.train.metrics import plot_learning_curve, read_metrics, write_metrics
+from export.train.plan import PROBE_UPDATES, OverallProgress, Plan, Timings, make_plan, plan_lines
 
 GRAD_CLIP_NORM = 1.0  # global L2 norm; LSTM-MDN losses spike when a sigma collapses
 FREE_RUN_PROBE_LEAD_S = 4.0  # seconds of unscored lead in the timed free-run rollout that measures its cost
@@ -87,7 +87,7 @@ class Run:
         return self.rank == 0
 
 
-POSE_NOISE = 0.003  # normalised units: --pose-noise's default for the residual head (export/train.py says why)
+POSE_NOISE = 0.003  # normalised units: --pose-noise's default for the residual head (export/train/cli.py says why)
 # --velocity-dropout's default: half the windows see no previous pose, so the velocity model also
 # predicts from the pose alone, which is how it free-runs (measured on real dance: FID_k 3x the
 # recordings' instead of 100x, still beating constant velocity when told the previous pose)
@@ -106,9 +106,9 @@ class Recipe:
     feed: str  # what a GEN frame is fed: "mean" or "sample"
     gen_loss: str  # how GEN frames are scored: "nll", "mse" or "nll-held"
     velocity_dropout: float = 0.0  # velocity head: the fraction of windows not told the previous pose
-    recovery: float = 0.0  # the fraction of windows turned into recovery demonstrations (export/recovery.py)
+    recovery: float = 0.0  # the fraction of windows turned into recovery demonstrations (export/train/recovery.py)
     span: torch.Tensor | None = None  # (66,) metres per normalised unit, for the recovery offsets
-    free_run: float = 0.0  # the free-run loss's weight (export/free_run_loss.py), 0: off
+    free_run: float = 0.0  # the free-run loss's weight (export/train/free_run_loss.py), 0: off
     free_run_frames: int = 0
     free_run_lead: int = 0
     free_run_score: FreeRunScore | None = None
@@ -166,7 +166,7 @@ def train(args, feature_names: list[str] | None, overall: OverallProgress | None
     if stages:
         log(f"then {stages} free-run stage(s), {sum(s['epochs'] for s in free_run_stages.STAGES[:stages])} epochs in all, "
             f"into {out / 'stages'}, the last one's best written to {out / free_run_stages.FINAL_NAME} "
-            "(export/free_run_stages.py; --free-run-stages 0: none)"
+            "(export/train/free_run_stages.py; --free-run-stages 0: none)"
             + (f"; --max-minutes {args.max_minutes:g} covers them, {budget_s / 60:.1f} for this run" if args.max_minutes else ""))
     top = overall is None
     if top:  # the command itself (not one of its stages): say what it will do, then one bar for all of it
@@ -251,7 +251,7 @@ def probe_timings(run: Run, recipe: Recipe, progress: Progress, facts: dict, wit
 
 def _free_run_cost_s(probe: Run, facts: dict) -> tuple[float, float, float]:
     """A free-run rollout's cost with its backward pass, for the run's batch of dancers
-    (export/free_run_loss.py's pool) -> (seconds per unscored lead frame (no gradient), per scored
+    (export/train/free_run_loss.py's pool) -> (seconds per unscored lead frame (no gradient), per scored
     frame, per update besides the frames), each rollout timed twice: one second scored, then
     FREE_RUN_PROBE_LEAD_S more unscored before it, then two seconds scored."""
     w = probe.windows
@@ -566,7 +566,7 @@ def update(run: Run, recipe: Recipe, step: int, x: torch.Tensor, y: torch.Tensor
         s = s.detach()  # the logged train NLL stays the NLL of every frame
     run.optimizer.zero_grad(set_to_none=True)
     loss = loss / n
-    if recipe.free_run > 0:  # the model's own rollout, scored on speed and shape (export/free_run_loss.py)
+    if recipe.free_run > 0:  # the model's own rollout, scored on speed and shape (export/train/free_run_loss.py)
         if recipe.free_run_pool is not None:
             speed, body = recipe.free_run_pool.terms(run.model, recipe.free_run_score, recipe.free_run_frames,
                                                      recipe.free_run_lead)

@@ -6,7 +6,7 @@
     dancer dataset check DIR
     dancer dataset unseen DIR SONG [--description TEXT]   (a held-out song for dancer evaluate)
 
-`add` reads MOTION (Qualisys TSV, C3D, BVH, NPY/NPZ) with export.data.load_motion_info, maps it to
+`add` reads MOTION (Qualisys TSV, C3D, BVH, NPY/NPZ) with export.data.readers.load_motion_info, maps it to
 the 22 joints, resamples to 30 Hz, aligns the song and writes DIR/motion/ID.npy (float32 (T, 22, 3),
 metres, root-centred), DIR/audio/ID.wav (mono, the song's sample rate, exactly the motion's length)
 and the manifest entry. --offset: where the music starts on the motion's clock, seconds; positive =
@@ -56,8 +56,8 @@ ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from export.data import UNIT_TO_M
-    from export.layouts import LAYOUTS
+    from export.data.readers import UNIT_TO_M
+    from export.data.layouts import LAYOUTS
 
     sub = parser.add_subparsers(dest="action", required=True, metavar="add|check|unseen")
     add = sub.add_parser("add", help="import one recording (motion + its music) into a dataset folder")
@@ -101,7 +101,7 @@ def declare_unseen(root: Path, song: Path, description: str | None) -> int:
     """Copy SONG to DIR/audio/unseen.wav (mono) and declare it in the manifest's stimuli.unseen:
     `dancer evaluate`'s unseen-song condition then plays it. No recording may use it."""
     from engine.audio_io import load_audio, write_wav
-    from export.dataset import _read_manifest
+    from export.data.dataset import _read_manifest
 
     manifest = _read_manifest(root)
     used = [r["id"] for r in manifest["recordings"] if Path(r["audio"]).name == "unseen.wav"
@@ -124,7 +124,7 @@ def declare_unseen(root: Path, song: Path, description: str | None) -> int:
 
 
 def _read_or_new_manifest(root: Path) -> dict:
-    from export.dataset import _read_manifest
+    from export.data.dataset import _read_manifest
 
     if (root / MANIFEST_NAME).is_file():
         return _read_manifest(root)
@@ -195,7 +195,7 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
 
 def add_recording(args: argparse.Namespace) -> int:
     from engine.audio_io import load_audio, write_wav
-    from export.data import load_motion_info
+    from export.data.readers import load_motion_info
 
     root = Path(args.dir)
     motion_path = Path(args.motion)
@@ -250,8 +250,8 @@ def _recording_report(root: Path, rec: dict, raw_cache: dict) -> tuple[dict, lis
     """One recording's figures and problems (strings naming the recording)."""
     import soundfile
 
-    from export.data import STANDING_HEIGHT_RANGE_M, standing_height_m
-    from export.dataset import _features_for, _load_motion
+    from export.data.readers import STANDING_HEIGHT_RANGE_M, standing_height_m
+    from export.data.dataset import _features_for, _load_motion
 
     rec_id = str(rec["id"])
     row = {"id": rec_id, "split": rec["split"]}
@@ -310,7 +310,7 @@ def split_problems(recordings: list[dict]) -> list[str]:
 
 
 def check_folder(root: Path) -> int:
-    from export.dataset import _read_manifest
+    from export.data.dataset import _read_manifest
 
     manifest = _read_manifest(root)
     problems = []

@@ -12,14 +12,14 @@ the STABILITY_S free run (10 minutes of `generate`) is batched the same way.
 Writes REPORT_DIR/report.json (every number), report.md (tables, findings, pictures),
 figure3_COND.png (hand and toe trajectories and keyframes: recording, follow, generate),
 measures.png (bar chart across conditions), stability.png and, when the training metrics are
-found, learning_curves.png. The measures are defined in export/eval_measures.py; the couplings use
+found, learning_curves.png. The measures are defined in export/evaluate/measures.py; the couplings use
 export/measures.py, the same code that measured the dataset's true couplings; tempo following (the
 dance's dominant rhythm against the song's tempo, the time to follow a tempo change) is
-export/tempo_following.py (docs/datasets.md, "Tempo following in `dancer evaluate`").
+export/evaluate/tempo_following.py (docs/datasets.md, "Tempo following in `dancer evaluate`").
 
-This module is the command and the experiment's outline; its parts: export/eval_conditions.py (what
-each recording hears), export/eval_rollout.py (the batched rollouts), export/eval_scores.py (the
-measures), export/eval_report.py (headline, findings, report.md) and export/eval_pictures.py.
+This module is the command and the experiment's outline; its parts: export/evaluate/conditions.py (what
+each recording hears), export/evaluate/rollout.py (the batched rollouts), export/evaluate/scores.py (the
+measures), export/evaluate/report.py (headline, findings, report.md) and export/evaluate/pictures.py.
 """
 
 from __future__ import annotations
@@ -35,13 +35,13 @@ import numpy as np
 from engine.contract import FPS, JOINT_SHAPE, MANIFEST_NAME, MODES, POSE_DIM
 from engine.errors import UsageError
 from engine.normalise import pose_to_unit
-from export import eval_measures as em
-from export.eval_conditions import (BEAT_PC_MIN, CONDITIONS, beat_periods, condition_features, condition_stimuli,
+from export.evaluate import measures as em
+from export.evaluate.conditions import (BEAT_PC_MIN, CONDITIONS, beat_periods, condition_features, condition_stimuli,
                                     music_beats, stimulus_tempo_changes)
-from export.eval_pictures import draw_pictures
-from export.eval_report import findings, headline, jsonable, read_training_metrics, report_markdown
-from export.eval_rollout import rollout_conditions, stability_run
-from export.eval_scores import condition_scores, dataset_couplings, reference_measures, trivial_baselines
+from export.evaluate.pictures import draw_pictures
+from export.evaluate.report import findings, headline, jsonable, read_training_metrics, report_markdown
+from export.evaluate.rollout import rollout_conditions, stability_run
+from export.evaluate.scores import condition_scores, dataset_couplings, reference_measures, trivial_baselines
 
 DEFAULT_SECONDS = 60.0  # seconds of each test recording used (the synthetic recordings are 60 s)
 DEFAULT_SEEDS = 5  # sampled rollouts per recording, condition and mode
@@ -62,7 +62,7 @@ def evaluate(model_path, data_dir, out_dir, seconds: float = DEFAULT_SECONDS, se
     `dancer run` does; False measures the model under the reset rule alone."""
     from engine.model import DancerModel
     from engine.steer import model_steer
-    from export.dataset import load_dataset
+    from export.data.dataset import load_dataset
 
     check_settings(seconds, seeds, stability_s, temperature, sigma_temperature)
     t_start = time.monotonic()
@@ -126,7 +126,7 @@ def check_settings(seconds, seeds, stability_s: float, temperature: float, sigma
 def score(model, dataset, test, run: dict, motions: dict, mean_m: np.ndarray, real: np.ndarray, units: np.ndarray,
           feats: dict, unseen_from: dict, prime: int, start: int) -> dict:
     """The experiment's figures: the dataset's couplings, the recordings' reference, every
-    condition's scores and the trivial predictors' (see export/eval_scores.py)."""
+    condition's scores and the trivial predictors' (see export/evaluate/scores.py)."""
     R = len(test)
     stimulus = condition_stimuli(test, unseen_from["unseen"])  # whose tempo gives the beats
     beats = {c: [music_beats(dataset, stimulus[c][r], feats[c][r]) for r in range(R)] for c in CONDITIONS}
@@ -172,8 +172,8 @@ def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seco
 
 
 def tempo_settings() -> dict:
-    """report.json's settings.tempo_following: how the tempo measures are defined (export/tempo_following.py)."""
-    from export import tempo_following as tf
+    """report.json's settings.tempo_following: how the tempo measures are defined (export/evaluate/tempo_following.py)."""
+    from export.evaluate import tempo_following as tf
 
     return {"definition": "dominant rhythm = peak of the spectrum of the mean joint speed (relative to its "
                           f"{tf.LEVEL_WINDOW_S:g} s moving mean) in {tf.RHYTHM_BAND_HZ[0]:g}-{tf.RHYTHM_BAND_HZ[1]:g} Hz; "

@@ -1,7 +1,7 @@
 """A `dancer train` checkpoint rebuilt from an exported model (.onnx), for `dancer train --init`.
 
 The package ships models/default.onnx, not its training checkpoint; fine-tuning starts from it.
-The single-step graph (export/onnx.py) keeps every weight as an initializer: per layer one ONNX
+The single-step graph (export/onnx/export.py) keeps every weight as an initializer: per layer one ONNX
 LSTM node (W, R, B in the gate order i, o, f, c; torch's is i, f, g, o), the mixture head as a
 MatMul by head.weight transposed plus head.bias, and the standardisation buffers by name. The
 config is the metadata's preset with its hidden sizes and mixture count (residual or not: whichever
@@ -37,7 +37,7 @@ def checkpoint_from_onnx(path) -> dict:
     from onnx import numpy_helper
 
     from export.model import MDRNN, PRESETS
-    from export.onnx import onnx_rollout, torch_rollout
+    from export.onnx.export import onnx_rollout, torch_rollout
 
     path = Path(path)
     try:

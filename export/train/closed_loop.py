@@ -24,7 +24,7 @@ from engine import normalise
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
 from engine.features import VALID_FROM_J
 from export import measures
-from export.dataset import with_features_of
+from export.data.dataset import with_features_of
 from export.model import MDRNN
 
 GEN_CHECK_RECORDINGS = 2  # validation recordings danced freely after each epoch (one batch, ~1 s)

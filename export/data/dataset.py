@@ -203,13 +203,13 @@ def load_dataset(path: str | os.PathLike, progress: bool = False, features=FEATU
 
 def fit_norms(train: list[Recording], features=FEATURE_NAMES, yaw_augment: bool = False) -> Norms:
     """Fit pose min-max and feature normalisation (of the feature names `features`) on the training
-    recordings only. yaw_augment: the pose range of every heading (export.augment.yaw_range), for
+    recordings only. yaw_augment: the pose range of every heading (export.data.augment.yaw_range), for
     training on windows rotated about the vertical."""
     if not train:
         raise UsageError("the dataset has no recordings with split 'train'")
     poses = np.concatenate([r.motion.reshape(-1, POSE_DIM) for r in train])
     if yaw_augment:
-        from export.augment import yaw_range
+        from export.data.augment import yaw_range
         pose_min, pose_max = yaw_range(poses)
     else:
         pose_min, pose_max = normalise.fit_pose_norm(poses)
@@ -242,7 +242,7 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
         self.seq_len, self.stride = seq_len, stride
         self.frames = [torch.from_numpy(norms.frames(r.motion, r.features)) for r in recordings]
         # yaw_augment: each item is its window rotated about the vertical by an angle drawn
-        # uniformly from torch's global generator (export/augment.py), so the poses are kept in metres
+        # uniformly from torch's global generator (export/data/augment.py), so the poses are kept in metres
         self.yaw_augment = bool(yaw_augment)
         if yaw_augment:
             self.metres = [torch.from_numpy(r.motion.reshape(-1, POSE_DIM).astype(np.float32)) for r in recordings]
@@ -262,7 +262,7 @@ class SequenceDataset:  # a map-style dataset for torch's DataLoader; torch is i
         if self.yaw_augment:
             import torch
 
-            from export.augment import rotate_yaw
+            from export.data.augment import rotate_yaw
             theta = float(torch.rand(()) * 2 * math.pi - math.pi)
             poses = rotate_yaw(self.metres[rec][start:start + self.seq_len + 1], theta)
             units = (poses - self.pose_lo) / self.pose_span

@@ -1,7 +1,7 @@
 """A training run's record: RUN_DIR/metrics.csv (one row per epoch) and learning_curve.png.
 
 NLL columns are nats per frame (summed over the pose coordinates, normalised units); the val_gen_*
-columns are the closed-loop check's (export/closed_loop.py), empty when it could not run.
+columns are the closed-loop check's (export/train/closed_loop.py), empty when it could not run.
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""Dancer train: the command, the loop, checkpoints, the closed-loop parts, the free-run loss and stages, distributed."""
