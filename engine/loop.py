@@ -51,9 +51,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.clock import FrameClock
-from engine.contract import FEATURE_NAMES, FPS, INPUT_FRAME, JOINT_SHAPE, MODES, OUTPUTS_HEAD, POSE_DIM, state_names
-from engine.normalise import pose_to_unit, range_margin_m
-from engine.plausibility import plausible
+from engine.contract import FEATURE_NAMES, FPS, INPUT_FRAME, MODES, OUTPUTS_HEAD, POSE_DIM, state_names
+from engine.normalise import pose_to_unit
+from engine.reset_rule import ResetRule, lock_bones
 from engine.sources import BadAudioBlock
 from engine.steer import model_steer
 
@@ -63,85 +63,12 @@ PARTS = ("features", "step", "sample", "osc")  # rows of Engine.part_ms
 REALTIME_PRIORITY = 10  # SCHED_FIFO priority for --realtime (1-99; low: above every normal task)
 PREWARM_SPIN_S = 0.0005  # busy wait before the warm-up step (time.sleep overshoots ~0.1 ms)
 PREWARM_MAX_MS = 1e3 / FPS  # ms: the warm-up step runs within the frame period before a deadline
-RESET_BLEND_FRAMES = 9  # frames over which the emitted pose glides from the last good pose after a reset
 
 
 def silence_features(n_features: int = len(FEATURE_NAMES)) -> np.ndarray:
     """The feature vector of silence, (n_features,) float64: what frame 0 uses (align_to_frames)."""
     from engine import features
     return np.asarray(features.align_to_frames(np.zeros((1, n_features)), 1)[0], np.float64)
-
-
-def lock_bones(poses_m: np.ndarray, bone_lengths: np.ndarray) -> np.ndarray:
-    """The bone lock: poses_m (B, 66) metres -> (B, 66) float64 metres with every bone at
-    bone_lengths (21,) metres (engine.skeleton.project_to_bones), directions kept. Rows that are
-    not finite come back as they are, for the bad-output rule to catch."""
-    from engine.skeleton import project_to_bones
-    out = np.array(np.reshape(poses_m, (-1, POSE_DIM)), np.float64)
-    finite = np.isfinite(out).all(axis=1)
-    if finite.any():
-        out[finite] = project_to_bones(out[finite].reshape(-1, *JOINT_SHAPE), bone_lengths).reshape(-1, POSE_DIM)
-    return out
-
-
-class ResetGlide:
-    """What goes out after a reset: the last good pose, then a linear glide to the model's pose.
-
-    Per dancer: `start(rows, last_out)` on the frame a row is reset; `apply(poses)` every frame
-    maps the model's poses (B, 66) metres to the emitted ones. The reset frame itself repeats the
-    last good pose exactly; RESET_BLEND_FRAMES later the row is on the model's pose again. With
-    `bone_lengths` the blended poses are put back on the skeleton (a straight blend shortens the
-    bones that turn between the two poses). Shared by the engine and `dancer evaluate`.
-    """
-
-    def __init__(self, dancers: int, bone_lengths: np.ndarray | None = None, frames: int = RESET_BLEND_FRAMES):
-        self.frames = int(frames)
-        self.bone_lengths = bone_lengths
-        self.left = np.zeros(dancers, np.int64)
-        self.origin = np.zeros((dancers, POSE_DIM))
-
-    def start(self, rows: np.ndarray, last_out: np.ndarray) -> None:
-        self.origin[rows] = last_out[rows]
-        self.left[rows] = self.frames
-
-    def apply(self, poses: np.ndarray) -> np.ndarray:
-        if not self.left.any():
-            return poses
-        out = np.array(poses, np.float64)
-        rows = self.left > 0
-        w = (self.left[rows] / self.frames)[:, None]
-        mixed = w * self.origin[rows] + (1.0 - w) * out[rows]
-        if self.bone_lengths is not None:
-            mixed = lock_bones(mixed, self.bone_lengths)
-        first = w[:, 0] == 1.0
-        mixed[first] = self.origin[rows][first]  # the bad frame repeats exactly
-        out[rows] = mixed
-        self.left[rows] -= 1
-        return out
-
-
-# ----- the bad-output rule ---------------------------------------------------------------------
-
-
-def range_bounds_m(pose_min: np.ndarray, pose_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The coordinate-range rule's bounds, (lo (66,), hi (66,)) metres: pose_min - margin and
-    pose_max + margin, margin = engine.normalise.range_margin_m."""
-    margin_m = range_margin_m(pose_min, pose_max)
-    return np.asarray(pose_min, np.float64) - margin_m, np.asarray(pose_max, np.float64) + margin_m
-
-
-def good_poses(poses_m: np.ndarray, bounds_m: tuple[np.ndarray, np.ndarray], body_bounds,
-               bad_input: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The whole bad-output rule, in metres: poses_m (B, 66) metres (sampled, decoded, bone-locked),
-    bounds_m from range_bounds_m, body_bounds the model's (engine.plausibility), bad_input (B,) the
-    sampler's `last_bad` -> (good (B,) bool, plausible (B,) bool). good = finite, sampled from good
-    input, every coordinate within bounds_m, and the body rule holds; plausible is the body rule
-    alone, so a caller can count collapses apart from range exits."""
-    lo, hi = bounds_m
-    in_range = (~bad_input & np.isfinite(poses_m).all(axis=1)
-                & (poses_m >= lo).all(axis=1) & (poses_m <= hi).all(axis=1))
-    body_ok = plausible(poses_m, body_bounds)
-    return in_range & body_ok, body_ok
 
 
 # ----- helpers ---------------------------------------------------------------------------------
@@ -215,8 +142,8 @@ class PrimeState:
 
 
 class Engine:
-    """model: DancerModel (resized to `dancers`). sampler: MixtureSampler (resized to `dancers`).
-    source: engine.sources.Source or None. sender: OscSender or None. encoder: FrameEncoder, or a
+    """model: an engine.step_model.StepModel, e.g. DancerModel (resized to `dancers`). sampler:
+    MixtureSampler (resized to `dancers`). source: engine.sources.Source or None. sender: OscSender or None. encoder: FrameEncoder, or a
     list of `dancers` FrameEncoders (one prefix each), or None. control: ControlPort or None.
     prime: (poses (T, 66) metres, features (T, F) raw or None) or None for the model's own.
     recorder: object with append(pose (66,), features (F,)) or None (dancer 0).
@@ -236,12 +163,12 @@ class Engine:
         # and a body shape past the training range is pulled back (engine.steer), or the free run
         # folds and resets to the prime several times a minute
         self.steer = model_steer(model, on=steer, bone_lock=self.bone_lock)
-        self._range_m = range_bounds_m(model.pose_min, model.pose_max)  # (66,) lo, (66,) hi metres
         if mode not in MODES:
             raise ValueError(f"mode {mode!r}")
         if int(dancers) < 1:
             raise ValueError(f"dancers must be >= 1, got {dancers}")
         self.dancers = int(dancers)
+        self.rule = ResetRule(model, self.dancers, model.bone_lengths if self.bone_lock else None)  # bad output
         self.model, self.sampler = model, sampler
         if model.batch != self.dancers:
             model.reset(batch=self.dancers)
@@ -285,7 +212,6 @@ class Engine:
         self._marks = np.zeros(3)  # perf_counter after encode+step, after sampling (this frame)
         self.prewarm_s = max(float(prewarm_ms), 0.0) / 1e3
         self.prewarmer = Prewarmer(model) if self.prewarm_s > 0 and hasattr(model, "session") else None
-        self._snapshot = None
         self._set_poses(np.tile(self.prime_poses[-1], (self.dancers, 1)))  # (B, 66) metres
         self.prime()
 
@@ -309,7 +235,7 @@ class Engine:
         """(B, 66) metres: the pose emitted and the pose the model is fed next, with no glide."""
         self.last_poses = poses  # what goes out
         self.model_poses = poses.copy()  # what generate mode feeds back (differs while gliding)
-        self.glide = ResetGlide(self.dancers, self.model.bone_lengths if self.bone_lock else None)
+        self.rule.clear_glide()
 
     def _use_prime_arrays(self, poses, feats) -> None:
         """poses (T, 66) metres, feats (T, F) raw or None (silence) become the prime; not run yet."""
@@ -330,13 +256,13 @@ class Engine:
         decoded = self._draw(pi, mu, sigma)
         good, _ = self._good(decoded)
         poses[good] = decoded[good]
-        self._snapshot = (self.model.state, poses.copy())
+        self.rule.keep(poses)
         self._set_poses(poses)
         self.follow_index = 0
 
     def prime_state(self) -> PrimeState:
         """The current prime and its snapshot (for engine.primes.PrimeBank)."""
-        return PrimeState(self.prime_poses, self.prime_features, self.offsets, self._snapshot)
+        return PrimeState(self.prime_poses, self.prime_features, self.offsets, self.rule.snapshot)
 
     def set_prime(self, poses, features=None) -> PrimeState:
         """Make poses (T, 66) metres with features (T, F) raw (None: silence) the prime, run the
@@ -348,7 +274,7 @@ class Engine:
     def restore_prime(self, state: PrimeState) -> None:
         """Go back to a PrimeState from prime_state()/set_prime(): prime, snapshot state and pose."""
         self.prime_poses, self.prime_features, self.offsets = state.poses, state.features, state.offsets
-        self._snapshot = state.snapshot
+        self.rule.snapshot = state.snapshot
         snapshot_state, poses = state.snapshot
         self.model.state = snapshot_state
         self._set_poses(np.array(poses, np.float64))
@@ -370,7 +296,7 @@ class Engine:
 
     def reset_to_prime(self) -> None:
         """/dancer/reset: LSTM state and pose back to the prime's snapshot."""
-        state, poses = self._snapshot
+        state, poses = self.rule.snapshot
         self.model.state = state
         self._set_poses(poses.copy())
         self.follow_index = 0
@@ -446,20 +372,8 @@ class Engine:
         return poses
 
     def _good(self, poses_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """poses_m (B, 66) metres -> (good (B,), plausible (B,)): good_poses with this engine's
-        model and sampler."""
-        return good_poses(poses_m, self._range_m, self.model.body_bounds, self.sampler.last_bad)
-
-    def _restore(self, bad: np.ndarray) -> None:
-        """Put the snapshot state back for the dancers flagged in bad (B,) bool."""
-        state, _ = self._snapshot
-        if bad.all():
-            self.model.state = state
-            return
-        now = self.model.state
-        for array, saved in zip(now, state):
-            array[bad] = saved[bad]
-        self.model.state = now
+        """poses_m (B, 66) metres -> (good (B,), plausible (B,)): the rule with this engine's sampler."""
+        return self.rule.good(poses_m, self.sampler.last_bad)
 
     def step(self, feats: np.ndarray) -> np.ndarray:
         """features (F,) raw -> the poses to emit, (66,) float64 metres for one dancer, (B, 66)
@@ -475,20 +389,10 @@ class Engine:
         pi, mu, sigma = self.model.step(frame)
         self._marks[0] = time.perf_counter()
         poses = self._draw(pi, mu, sigma)  # (B, 66) metres: for the rule and what is fed back
-        good, body_ok = self._good(poses)
-        if good.all():
-            self.model_poses = poses
-        else:
-            bad = ~good
+        self.model_poses, self.last_poses, bad, body_ok = self.rule.apply(poses, self.sampler.last_bad, self.last_poses)
+        if bad.any():
             self.stats["resets"] += int(bad.sum())
             self.stats["collapses"] += int((~body_ok).sum())
-            self._restore(bad)
-            if not good.any():
-                poses = self.model_poses.copy()
-            poses[bad] = self._snapshot[1][bad]  # state and pose go back together
-            self.model_poses = poses
-            self.glide.start(bad, self.last_poses)
-        self.last_poses = self.glide.apply(self.model_poses)
         self._marks[1] = time.perf_counter()
         return self.last_pose
 

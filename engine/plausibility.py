@@ -1,6 +1,6 @@
 """The body-plausibility rule: a pose whose *shape* leaves what the training data holds is bad output.
 
-The coordinate-range rule (engine.loop.good_poses) only sees single coordinates: a dancer folded
+The coordinate-range rule (engine.reset_rule.good_poses) only sees single coordinates: a dancer folded
 into a crouch, head 2 cm above the root, has every coordinate inside its training range and
 passes it (measured on a model trained on real ballroom dance). This rule looks at the body as a
 whole, with a few distances and one angle that any dance keeps within bounds:

@@ -72,7 +72,7 @@ class BodySteer:
             root = p[:, _ROOT:_ROOT + 1]
             b = beta[steered, None, None]
             p = root + (1.0 - b) * (p - root) + b * self.mean_shape
-            if self.bone_lengths is not None:  # the bone lock (engine.loop.lock_bones); rows are finite here
+            if self.bone_lengths is not None:  # the bone lock (engine.reset_rule.lock_bones); rows are finite here
                 p = project_to_bones(p, self.bone_lengths)
             out[steered] = p.reshape(-1, POSE_DIM)
         return out, steered

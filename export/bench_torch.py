@@ -25,8 +25,8 @@ PARITY_STEPS = 20  # export check steps for --preset models (the export's own ch
 
 
 class TorchStep:
-    """The DancerModel interface the engine uses (encode/decode/step/state/reset) with the step
-    done by torch.
+    """The step interface the engine uses (engine.step_model.StepModel, as DancerModel) with the
+    step done by torch.
 
     onnx_model: the DancerModel whose normalisation, prime and sizes it borrows.
     net: export.model.MDRNN of the same hidden sizes and mixtures.

@@ -36,12 +36,13 @@ MEASURE_JOINTS: dict[str, tuple[str, ...]] = {
 }
 
 
-def _speed(motion: np.ndarray, fps: float) -> np.ndarray:
-    """(T, J, 3) -> (T, J) m/s by central differences (one-sided at the ends)."""
+def joint_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """(T, J, 3) metres -> (T, J) m/s by central differences (one-sided at the ends): the one speed
+    convention of the offline side (synth-data's couplings, evaluate's speeds, FID_k's energies)."""
     motion = np.asarray(motion, dtype=np.float64)
     if len(motion) < 2:
         return np.zeros(motion.shape[:2])
-    return np.linalg.norm(np.gradient(motion, axis=0), axis=-1) * fps
+    return np.linalg.norm(np.gradient(motion, 1.0 / fps, axis=0), axis=-1)
 
 
 def smooth(x: np.ndarray, fps: float = FPS, window_s: float = SMOOTH_S) -> np.ndarray:
@@ -58,17 +59,17 @@ def smooth(x: np.ndarray, fps: float = FPS, window_s: float = SMOOTH_S) -> np.nd
 
 def hand_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) mean speed of both hands, m/s."""
-    return _speed(motion[:, [INDEX["l_hand"], INDEX["r_hand"]]], fps).mean(axis=1)
+    return joint_speed(motion[:, [INDEX["l_hand"], INDEX["r_hand"]]], fps).mean(axis=1)
 
 
 def head_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) head speed, m/s."""
-    return _speed(motion[:, [INDEX["head"]]], fps)[:, 0]
+    return joint_speed(motion[:, [INDEX["head"]]], fps)[:, 0]
 
 
 def body_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
     """(T, 22, 3) -> (T,) mean speed over the 22 joints, m/s."""
-    return _speed(motion[:, :N_JOINTS], fps).mean(axis=1)
+    return joint_speed(motion[:, :N_JOINTS], fps).mean(axis=1)
 
 
 def root_height(motion: np.ndarray) -> np.ndarray:
@@ -92,26 +93,41 @@ def feature_series(features: np.ndarray, name: str) -> np.ndarray:
     return col if name == "pulse_clarity" else np.log10(np.maximum(col, 0.0) + FLUX_EPS)
 
 
-def pearson(a: np.ndarray, b: np.ndarray) -> float:
-    """Pearson r of two (T,) series; 0 when either is constant."""
-    a = np.asarray(a, np.float64) - np.mean(a)
-    b = np.asarray(b, np.float64) - np.mean(b)
-    den = np.sqrt(np.sum(a * a) * np.sum(b * b))
-    return float(np.sum(a * b) / den) if den > 0 else 0.0
+def pearson(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Pearson r of two (T,) series: the one correlation convention of the offline side. None where
+    it is undefined (fewer than 3 values, or either side constant: silence has no variance)."""
+    a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
+    if len(a) < 3 or a.std() < 1e-12 or b.std() < 1e-12:
+        return None
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def lagged_correlation(feature: np.ndarray, measure: np.ndarray, lag_frames: int = 0) -> float | None:
+    """pearson of feature[t] with measure[t + lag_frames] (the body answers later); (T,) each."""
+    f = np.asarray(feature, np.float64).ravel()
+    m = np.asarray(measure, np.float64).ravel()
+    n = min(len(f), len(m))
+    f, m = f[:n], m[:n]
+    lag = int(lag_frames)
+    if lag > 0:
+        f, m = f[:-lag], m[lag:]
+    elif lag < 0:
+        f, m = f[-lag:], m[:lag]
+    return pearson(f, m)
 
 
 def coupling_r(motion: np.ndarray, features: np.ndarray, measure: str, feature: str, fps: float = FPS,
                lag_s: float = 0.0, valid_from: int = VALID_FROM_J) -> float:
-    """Pearson r between a smoothed measure and a feature `lag_s` earlier, over frames >= valid_from.
+    """Pearson r between a smoothed measure and a feature `lag_s` earlier, over frames >= valid_from
+    (0 where it is undefined).
 
     motion (T, 22, 3) metres; features (T, 3) raw, aligned to the motion frames.
     """
     m = smooth(MEASURES[measure](motion, fps), fps)
     f = feature_series(features, feature)
     lag = int(round(lag_s * fps))
-    if lag > 0:
-        m, f = m[lag:], f[:-lag]
     start = max(0, valid_from - lag)
-    if len(m) - start < 3:
+    if len(m) - lag - start < 3:
         start = 0
-    return pearson(m[start:], f[start:])
+    r = lagged_correlation(f[start:], m[start:], lag)
+    return 0.0 if r is None else r  # undefined (a constant side): no coupling, for the manifest's numbers

@@ -269,3 +269,17 @@ def mdn_nll_sum(pi_logits, mu, sigma, target) -> tuple[torch.Tensor, int]:
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def mixture_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
+                   generator: torch.Generator | None = None) -> torch.Tensor:
+    """One draw of the mixture, as the engine's sampler makes it at temperature 1 (the one draw of
+    the offline side): pi_logits (B, K), mu (B, K, D), sigma (B, K, D) -> (B, D). The component is
+    chosen from the softmax of the logits (the choice carries no gradient); the pose is its mean plus
+    its spread times a normal draw, so a gradient runs through both (reparameterised). generator:
+    torch's global one when None."""
+    with torch.no_grad():
+        k = torch.multinomial(torch.softmax(pi_logits, dim=-1), 1, generator=generator)[:, 0]
+    rows = torch.arange(mu.shape[0], device=mu.device)
+    noise = torch.randn(mu.shape[0], mu.shape[-1], generator=generator, device=mu.device, dtype=mu.dtype)
+    return mu[rows, k] + sigma[rows, k] * noise

@@ -8,7 +8,8 @@ tested on motion built by hand (tests/export/test_eval_measures.py).
 Definitions and where they come from:
 
 - Speed, acceleration, jerk: central finite differences (`np.gradient`) so a value at frame t
-  belongs to time t / FPS; jitter is the mean norm of acceleration and jerk over joints and frames.
+  belongs to time t / FPS (the speed is export.measures.joint_speed, the correlation of the
+  couplings export.measures.pearson: one convention each); jitter is the mean norm of acceleration and jerk over joints and frames.
 - Beat alignment (Li et al. 2021, "AI Choreographer" / AIST++, as implemented in Bailando,
   Siyao et al. 2022): kinematic beats are local minima of the mean joint speed after a Gaussian
   smoothing of `BEAT_SMOOTH_S`; the score is the mean over music beats of
@@ -30,6 +31,7 @@ from scipy.signal import argrelextrema
 
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
 from engine.normalise import pose_span, range_margin_m
+from export import measures
 
 HEAD = (0,)  # joint indices, contract order
 HANDS = (5, 9)
@@ -64,13 +66,14 @@ def _motion(motion: np.ndarray) -> np.ndarray:
 # --- kinematics -------------------------------------------------------------------------------
 
 def velocity(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
-    """(T, 22, 3) metres -> (T, 22, 3) m/s, central differences (one-sided at the ends)."""
+    """(T, 22, 3) metres -> (T, 22, 3) m/s, central differences (one-sided at the ends), as
+    export.measures.joint_speed."""
     return np.gradient(_motion(motion), 1.0 / fps, axis=0)
 
 
 def joint_speed(motion: np.ndarray, fps: float = FPS) -> np.ndarray:
-    """(T, 22, 3) metres -> (T, 22) m/s."""
-    return np.linalg.norm(velocity(motion, fps), axis=-1)
+    """(T, 22, 3) metres -> (T, 22) m/s (export.measures.joint_speed, checked shape)."""
+    return measures.joint_speed(_motion(motion), fps)
 
 
 def jitter(motion: np.ndarray, fps: float = FPS) -> dict:
@@ -102,29 +105,7 @@ def distance_to(motion: np.ndarray, reference: np.ndarray) -> float:
     return float(np.linalg.norm(a[:n] - b[:n], axis=-1).mean())
 
 
-# --- coupling with the music ---------------------------------------------------------------------
-
-def lagged_correlation(feature: np.ndarray, measure: np.ndarray, lag_frames: int = 0) -> float | None:
-    """Pearson r of feature[t] with measure[t + lag_frames] (the body answers later).
-
-    feature, measure: (T,). Returns None where either side is constant (silence has no variance),
-    which is "undefined", not "zero".
-    """
-    f = np.asarray(feature, np.float64).ravel()
-    m = np.asarray(measure, np.float64).ravel()
-    n = min(len(f), len(m))
-    f, m = f[:n], m[:n]
-    lag = int(lag_frames)
-    if lag > 0:
-        f, m = f[:-lag], m[lag:]
-    elif lag < 0:
-        f, m = f[-lag:], m[:lag]
-    if len(f) < 3 or f.std() < 1e-12 or m.std() < 1e-12:
-        return None
-    return float(np.corrcoef(f, m)[0, 1])
-
-
-# --- beats ---------------------------------------------------------------------------------------
+# --- beats -----------------------------------------------------------------------------------------
 
 def kinematic_beats(motion: np.ndarray, fps: float = FPS, smooth_s: float = BEAT_SMOOTH_S) -> np.ndarray:
     """Times (s) of the local minima of the smoothed mean joint speed. Returns (n,) float64."""

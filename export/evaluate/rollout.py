@@ -2,7 +2,7 @@
 onnxruntime `model.step` per frame, in the engine's two modes (follow and generate), and the long
 free run of the bare model for the stability measure.
 
-Generate rows follow the live engine's bad-output rule (engine/loop.py, `EngineResetRule`), so the
+Generate rows follow the live engine's bad-output rule (engine/reset_rule.py, `ResetRule`), so the
 evaluation measures what `dancer run` emits.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
-from engine.loop import ResetGlide, good_poses, lock_bones, range_bounds_m
+from engine.reset_rule import ResetRule, lock_bones
 from engine.normalise import pose_to_unit
 from export.evaluate import measures as em
 from export.evaluate.conditions import CONDITIONS
@@ -53,7 +53,7 @@ def rollout_conditions(model, follow_frames: np.ndarray, gen_features: np.ndarra
     frame = np.zeros((nf + ng, width), np.float32)
     out = _empty_outputs(follow_frames, gen_prime, samples, n_dim)
     nll, mean, follow, gen = out["nll"], out["mean"], out["follow"], out["generate"]
-    rule = EngineResetRule(model, nf, gen[:, max(P - 1, 0)]) if guard and ng else None
+    rule = GenerateRule(model, nf, gen[:, max(P - 1, 0)]) if guard and ng else None
     fed = gen.copy()  # what the generate rows are fed (== gen without resets)
     for t in tqdm(range(T - 1), desc=desc, unit="frame", disable=not progress, leave=False, mininterval=1.0):
         frame[:nf] = follow_frames[:, t]
@@ -108,45 +108,39 @@ def _empty_outputs(follow_frames: np.ndarray, gen_prime: np.ndarray, samples: in
             "resets": np.zeros(ng, np.int64), "collapses": np.zeros(ng, np.int64), "steered": np.zeros(ng, np.int64)}
 
 
-class EngineResetRule:
-    """The live engine's bad-output rule for the generate rows (engine/loop.py), row by row: a draw
-    that is not finite, leaves the divergence margin or breaks the body-plausibility rule puts that
-    row's state and pose back where they were right after the prime, and what goes out glides from
-    the last good pose (ResetGlide), as `dancer run` emits it.
-
-    The generate rows are the model's batch rows from `first_row` on; `primed` (Ng, D) units is
-    each row's last prime pose (where the first free draw fails, it stands in for it)."""
+class GenerateRule:
+    """engine.reset_rule.ResetRule for the generate rows (the model's batch rows from `first_row`
+    on), in the rollout's units: the snapshot is the state and pose of the first free draw (where
+    that draw is bad, the prime's last pose `primed` (Ng, D) units stands in for it), as the engine
+    keeps the state right after its prime; the rows are fed units, so the snapshot holds units."""
 
     def __init__(self, model, first_row: int, primed: np.ndarray):
-        self.model, self.first_row = model, first_row
-        self.bounds_m = range_bounds_m(model.pose_min, model.pose_max)
-        self.snapshot = None  # (state rows of the generate dancers, their first free pose) once primed
-        self.glide = ResetGlide(len(primed), model.bone_lengths)
+        self.model = model
+        self.rule = ResetRule(model, len(primed), model.bone_lengths, rows=slice(first_row, None))
         self.last_out = model.decode(primed)  # metres, what went out last
-        self.resets = np.zeros(len(primed), np.int64)
-        self.collapses = np.zeros(len(primed), np.int64)  # draws that broke the body rule (each also a reset)
+
+    @property
+    def resets(self) -> np.ndarray:
+        return self.rule.resets
+
+    @property
+    def collapses(self) -> np.ndarray:
+        return self.rule.collapses
 
     def apply(self, draw: np.ndarray, draw_m: np.ndarray, previous: np.ndarray,
               sampler_bad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """draw (Ng, D) units, this frame's samples (changed in place where bad), draw_m (Ng, D) the
         same decoded to metres (bone-locked); previous (Ng, D) the rows' previous output; sampler_bad
         the sampler's own bad flags -> (the poses fed back, the poses emitted), units."""
-        model = self.model
-        good, body_ok = good_poses(draw_m, self.bounds_m, model.body_bounds, sampler_bad)
-        bad = ~good
-        if self.snapshot is None:
-            draw[bad] = previous[bad]  # the first free pose: the prime's last where it failed
-            self.snapshot = ([a[self.first_row:].copy() for a in model.state], draw.copy())
-        elif bad.any():
-            self.resets += bad
-            self.collapses += ~body_ok
-            state = model.state
-            for array, saved in zip(state, self.snapshot[0]):
-                array[self.first_row:][bad] = saved[bad]
-            model.state = state
-            draw[bad] = self.snapshot[1][bad]
-            self.glide.start(bad, self.last_out)
-        self.last_out = self.glide.apply(model.decode(draw))
+        model, rule = self.model, self.rule
+        if rule.snapshot is None:
+            good, _ = rule.good(draw_m, sampler_bad)
+            draw[~good] = previous[~good]  # the first free pose: the prime's last where it failed
+            rule.keep(draw)
+        else:
+            bad, _ = rule.reset_bad(draw_m, sampler_bad, self.last_out)
+            draw[bad] = rule.snapshot[1][bad]
+        self.last_out = rule.glide.apply(model.decode(draw))
         return draw, pose_to_unit(self.last_out, model.pose_min, model.pose_max)
 
 

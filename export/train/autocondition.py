@@ -15,21 +15,13 @@ import torch
 from torch import nn
 
 from engine.errors import UsageError
-from export.model import MDRNN, mdn_nll_sum
+from export.model import MDRNN, mdn_nll_sum, mixture_sample
 
 
 def mode_mean(pi_logits: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
     """The mean of the most likely component: pi_logits (B, K), mu (B, K, D) -> (B, D)."""
     k = pi_logits.argmax(dim=-1)
     return mu[torch.arange(mu.shape[0], device=mu.device), k]
-
-
-def mixture_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
-    """One draw of the mixture, as the engine's sampler makes it at temperature 1:
-    pi_logits (B, K), mu (B, K, D), sigma (B, K, D) -> (B, D). Uses torch's global generator."""
-    k = torch.multinomial(torch.softmax(pi_logits, dim=-1), 1)[:, 0]
-    rows = torch.arange(mu.shape[0], device=mu.device)
-    return mu[rows, k] + sigma[rows, k] * torch.randn_like(mu[:, 0])
 
 
 def autoconditioned_rollout(model: MDRNN, x: torch.Tensor, gt_frames: int, gen_frames: int,

@@ -25,7 +25,7 @@ from engine.contract import FPS, JOINT_SHAPE, POSE_DIM
 from engine.features import VALID_FROM_J
 from export import measures
 from export.data.dataset import with_features_of
-from export.model import MDRNN
+from export.model import MDRNN, mixture_sample
 
 GEN_CHECK_RECORDINGS = 2  # validation recordings danced freely after each epoch (one batch, ~1 s)
 GEN_CHECK_PRIME_FRAMES = 2 * FPS  # 2 s of true frames before free running
@@ -70,12 +70,10 @@ def free_run(model: MDRNN, recordings, norms, device: torch.device, prime_frames
     gen = torch.Generator(device=device).manual_seed(seed)
     pi, mu, sigma, state = model(frames[:, :prime_frames])
     pi, mu, sigma = pi[:, -1], mu[:, -1], sigma[:, -1]
-    rows = torch.arange(len(recordings), device=device)
     blind = torch.ones(len(recordings), dtype=torch.bool, device=device) if model.cfg.generates_blind else None
     poses = []
     for t in range(prime_frames, span):
-        k = torch.multinomial(torch.softmax(pi, dim=-1), 1, generator=gen)[:, 0]
-        pose = mu[rows, k] + sigma[rows, k] * torch.randn(mu.shape[0], mu.shape[-1], generator=gen, device=device)
+        pose = mixture_sample(pi, mu, sigma, gen)
         poses.append(pose)
         pi, mu, sigma, state = model.step(torch.cat([pose, frames[:, t, pose.shape[-1]:]], dim=-1), state, blind)
     model.train(was_training)
@@ -116,7 +114,7 @@ def closed_loop_check(model: MDRNN, recordings, norms, device: torch.device,
     and the median over runs of (mean joint speed of the generated frames up to the first one out
     of range) / (the recording's own mean joint speed over the same span). (None, None) when no
     recording is long enough."""
-    from engine.loop import good_poses, range_bounds_m
+    from engine.reset_rule import good_poses, range_bounds_m
     from engine.plausibility import OFF
 
     long_enough = [r for r in recordings if r.n_frames >= GEN_CHECK_PRIME_FRAMES + gen_frames]

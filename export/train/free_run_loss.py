@@ -41,7 +41,7 @@ import torch
 from engine.contract import FPS, JOINT_SHAPE, POSE_DIM, SAMPLE_RATE
 from engine.plausibility import DISTANCE_JOINTS
 from engine.skeleton import FK_ORDER, FOOT_JOINTS, INDEX, PARENTS
-from export.model import MDRNN
+from export.model import MDRNN, mixture_sample
 
 CHUNK_FRAMES = 30  # truncated backpropagation: state and fed-back pose are cut every this many frames
 BLOCK_FRAMES = FPS  # the speed term compares one second at a time
@@ -52,16 +52,6 @@ HEAR_OTHER = 0.375  # --free-run-hear's default: of 8 pool dancers, about one ea
 NOISE_SECONDS = 60.0  # the pool's white noise, looped
 TRAIN_NOISE_SEED = 1  # engine.music.make_stimulus's seed; dancer evaluate's noise condition uses 0
 _PARTS = {"hands": ("l_hand", "r_hand"), "feet": ("l_ankle", "r_ankle")}
-
-
-def reparameterised_sample(pi_logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
-    """One draw of the mixture with a gradient through the drawn component's mean and spread:
-    pi_logits (B, K), mu (B, K, D), sigma (B, K, D) -> (B, D). The component is chosen as the
-    engine's sampler chooses it (softmax of the logits); the choice itself carries no gradient."""
-    with torch.no_grad():
-        k = torch.multinomial(torch.softmax(pi_logits, dim=-1), 1)[:, 0]
-    rows = torch.arange(mu.shape[0], device=mu.device)
-    return mu[rows, k] + sigma[rows, k] * torch.randn_like(mu[:, 0])
 
 
 def lock_to_bones(noisy: torch.Tensor, clean: torch.Tensor, span: torch.Tensor, pose_min: torch.Tensor) -> torch.Tensor:
@@ -92,14 +82,14 @@ def roll(model: MDRNN, feats: torch.Tensor, state, pose: torch.Tensor, lead: int
     with torch.no_grad():
         for t in range(lead):
             pi, mu, sigma, state = model.step(torch.cat([pose, feats[:, t]], dim=-1), state)
-            pose = on_bones(reparameterised_sample(pi, mu, sigma))
+            pose = on_bones(mixture_sample(pi, mu, sigma))
     anchor, out = pose, []
     for t in range(lead, lead + frames):
         if (t - lead) % chunk == 0:
             state = [(h.detach(), c.detach()) for h, c in state]
             pose = pose.detach()
         pi, mu, sigma, state = model.step(torch.cat([pose, feats[:, t]], dim=-1), state)
-        pose = on_bones(reparameterised_sample(pi, mu, sigma))
+        pose = on_bones(mixture_sample(pi, mu, sigma))
         out.append(pose)
     return anchor, torch.stack(out, dim=1), state, pose
 

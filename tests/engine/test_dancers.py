@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from pythonosc.osc_bundle import OscBundle
 
-from engine.loop import RESET_BLEND_FRAMES, Engine, prime_offsets
+from engine.loop import Engine, prime_offsets
+from engine.reset_rule import RESET_BLEND_FRAMES
 from engine.normalise import range_margin_m
 from engine.model import DancerModel
 from engine.sampler import MixtureSampler
@@ -116,7 +117,7 @@ def test_a_diverged_dancer_resets_alone(random_model_path):
     poisoned, before = run(True)
     assert poisoned.stats["resets"] >= 1 and np.isfinite(poisoned.last_poses).all()
     np.testing.assert_array_equal(poisoned.last_poses[1], before[1])  # dancer 1 repeats its last good pose
-    snapshot = poisoned._snapshot[0]
+    snapshot = poisoned.rule.snapshot[0]
     for got, want, other in zip(poisoned.model.state, snapshot, clean.model.state):
         np.testing.assert_array_equal(got[1], want[1])  # dancer 1's state is its prime snapshot again
         np.testing.assert_array_equal(got[[0, 2]], other[[0, 2]])  # the others never noticed

@@ -69,7 +69,7 @@ def test_nan_output_restores_prime_and_repeats_last_good_pose(model):
     bad = eng.step(np.array([0.5, 1.0, 1.0]))
     assert eng.stats["resets"] == 1
     np.testing.assert_array_equal(bad, good)
-    snapshot_state = eng._snapshot[0]
+    snapshot_state = eng.rule.snapshot[0]
     for got, want in zip(eng.model.state, snapshot_state):
         np.testing.assert_array_equal(got, want)
     after = eng.step(np.array([0.5, 1.0, 1.0]))
@@ -80,7 +80,7 @@ def test_a_reset_glides_from_the_last_good_pose_on_the_skeleton(model):
     """After a bad output: the bad frame repeats the last good pose, the next RESET_BLEND_FRAMES
     glide to the restarted dance (every bone at the model's length), and the model itself is fed
     the snapshot pose with the snapshot state (so the restart is the start again, not a blend)."""
-    from engine.loop import RESET_BLEND_FRAMES
+    from engine.reset_rule import RESET_BLEND_FRAMES
     from engine.skeleton import joint_bone_lengths
     eng = _engine(model)
     feats = np.array([0.5, 1.0, 1.0])
@@ -88,7 +88,7 @@ def test_a_reset_glides_from_the_last_good_pose_on_the_skeleton(model):
         good = eng.step(feats).copy()
     eng.model.state = [np.full_like(a, np.nan) for a in eng.model.state]
     np.testing.assert_array_equal(eng.step(feats), good)  # the bad frame
-    np.testing.assert_array_equal(eng.model_poses[0], eng._snapshot[1][0])  # fed the snapshot pose
+    np.testing.assert_array_equal(eng.model_poses[0], eng.rule.snapshot[1][0])  # fed the snapshot pose
     glide = []
     for _ in range(RESET_BLEND_FRAMES + 1):
         out = eng.step(feats).copy()

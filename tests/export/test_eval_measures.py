@@ -7,6 +7,7 @@ import pytest
 from scipy.stats import norm
 
 from engine.contract import FPS
+from export import measures
 from export.evaluate import measures as em
 
 
@@ -146,9 +147,9 @@ def test_lagged_correlation_finds_the_lag_and_is_undefined_for_silence():
     rng = np.random.default_rng(6)
     f = rng.normal(size=300)
     m = np.concatenate([np.zeros(9), f[:-9]])  # the body answers 9 frames later
-    assert em.lagged_correlation(f, m, 9) == pytest.approx(1.0)
-    assert abs(em.lagged_correlation(f, m, 0)) < 0.2
-    assert em.lagged_correlation(np.zeros(300), m, 9) is None
+    assert measures.lagged_correlation(f, m, 9) == pytest.approx(1.0)
+    assert abs(measures.lagged_correlation(f, m, 0)) < 0.2
+    assert measures.lagged_correlation(np.zeros(300), m, 9) is None
 
 
 def test_stability_tells_a_dancing_body_from_a_frozen_and_an_exploding_one():
@@ -195,3 +196,17 @@ def test_spread_drops_undefined_values():
     s = em.spread([1.0, None, 3.0, float("nan")])
     assert s["n"] == 2 and s["mean"] == 2.0 and s["std"] == pytest.approx(np.sqrt(2))
     assert em.spread([None])["mean"] is None
+
+
+def test_the_couplings_and_evaluate_share_one_correlation_and_one_speed():
+    """coupling_r is export.measures.pearson at its lag (0 where pearson is undefined), and the body
+    speed of the couplings is evaluate's mean joint speed: one convention each."""
+    rng = np.random.default_rng(2)
+    motion = np.cumsum(rng.normal(0, 0.01, size=(400, 22, 3)), axis=0)
+    feats = np.abs(rng.normal(0.5, 0.2, size=(400, 3)))
+    r = measures.coupling_r(motion, feats, "body_speed", "pulse_clarity", lag_s=0.3, valid_from=0)
+    m = measures.smooth(measures.body_speed(motion))
+    assert r == measures.lagged_correlation(feats[:, 0], m, 9)
+    assert np.array_equal(measures.body_speed(motion), em.joint_speed(motion).mean(axis=1))
+    assert measures.coupling_r(motion, np.zeros((400, 3)), "body_speed", "pulse_clarity") == 0.0
+    assert measures.pearson(np.ones(50), rng.normal(size=50)) is None

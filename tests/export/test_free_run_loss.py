@@ -16,8 +16,8 @@ from engine.plausibility import fit_body_range  # noqa: E402
 from engine.skeleton import INDEX, REST_POSE_M  # noqa: E402
 from engine.skeleton import joint_bone_lengths, project_to_bones  # noqa: E402
 from export.train.free_run_loss import (TRAIN_NOISE_SEED, FreeRunPool, FreeRunScore, free_run, free_run_terms,  # noqa: E402
-                                  lock_to_bones, pool_sounds, reparameterised_sample)
-from export.model import PRESETS, MDRNN  # noqa: E402
+                                        lock_to_bones, pool_sounds)
+from export.model import MDRNN, PRESETS, mixture_sample  # noqa: E402
 from tiny_dataset import train_run, write_tiny_dataset  # noqa: E402
 
 T = 91  # three seconds of drawn frames after the start frame
@@ -47,7 +47,7 @@ def test_the_draw_has_a_gradient_through_the_chosen_component_only():
     pi = torch.tensor([[-20.0, 20.0, -20.0]])  # component 1, always
     mu = torch.zeros(1, 3, 4, requires_grad=True)
     sigma = torch.ones(1, 3, 4, requires_grad=True)
-    reparameterised_sample(pi, mu, sigma).sum().backward()
+    mixture_sample(pi, mu, sigma).sum().backward()
     assert mu.grad[0, 1].eq(1).all() and mu.grad[0, [0, 2]].eq(0).all()
     assert sigma.grad[0, 1].abs().sum() > 0 and sigma.grad[0, [0, 2]].eq(0).all()
 
