@@ -242,7 +242,8 @@ def main(args: argparse.Namespace) -> int:
         engine.source.start()
         reporter = Reporter()
         print(f"event=start model={engine.model.path} audio={opts['audio']} osc_out={','.join(opts['osc_out'])} "
-              f"osc_in={engine.control.address[0]}:{engine.control.address[1]} mode={engine.mode}",
+              f"osc_in={engine.control.address[0]}:{engine.control.address[1]} mode={engine.mode} "
+              f"features={','.join(engine.model.features)}",  # what /dancer/features carries, in order
               file=sys.stderr, flush=True)
         engine.run(seconds=opts["seconds"], should_stop=lambda: stop["flag"], report=reporter)
         reporter.log("stop", engine)

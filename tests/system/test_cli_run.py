@@ -97,6 +97,8 @@ def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(ra
     assert proc.returncode == 0, stderr
     assert stop_s < 1.0  # the contract: SIGTERM stops `run` within a second
     assert "event=stop" in stderr
+    start = next(line for line in stderr.splitlines() if line.startswith("event=start"))
+    assert start.split("features=")[1].split()[0] == "pulse_clarity,flux_low,flux_high"  # what /dancer/features carries
 
     frames = liblo.frames
     assert len(frames) >= 75
