@@ -447,7 +447,7 @@ def beat_live(tmp_path_factory):
     """An engine with a random 5-feature (beat) model dancing to a looped 120 BPM click track."""
     from engine.audio_io import write_wav
     from engine.sources import FileSource
-    from export.onnx import export_checkpoint, random_checkpoint
+    from export.onnx.export import export_checkpoint, random_checkpoint
 
     folder = tmp_path_factory.mktemp("beat_view")
     path = folder / "beat.onnx"
