@@ -79,6 +79,7 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path):
         assert not os.path.exists(out)
 
 
+@pytest.mark.slow
 def test_cli_beat_writes_five_features_equal_to_extract(tmp_path):
     from engine.features import extract
 

@@ -147,6 +147,7 @@ def test_beatless_stimuli_have_low_confidence(name):
     assert np.percentile(f["beat_confidence"][150:], 95) <= 0.75
 
 
+@pytest.mark.slow
 def test_agrees_with_librosa_offline_tracker():
     """librosa's offline (non-causal) beat tracker as a reference: same tempo, the same beats."""
     librosa = pytest.importorskip("librosa")

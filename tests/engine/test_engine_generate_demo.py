@@ -6,6 +6,7 @@ import socket
 import subprocess
 
 import numpy as np
+import pytest
 import soundfile as sf
 
 from engine.generate import generate
@@ -37,6 +38,7 @@ def test_generate_writes_motion_and_features_equal_to_the_engine_path(random_mod
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_demo_dances_live_then_draws_the_pictures(random_model_path, tmp_path):
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))

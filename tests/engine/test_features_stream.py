@@ -40,7 +40,9 @@ def test_stream_equals_batch_for_any_block_size(signal, sizes, beat):
 
 
 @pytest.mark.parametrize("fs", [FS, 48_000])
-@pytest.mark.parametrize("sizes", [[1], [7, 13, 101, 997, 1, 2], [1470], [30000]], ids=["1", "primes", "1470", "big"])
+@pytest.mark.parametrize("sizes", [pytest.param([1], id="1", marks=pytest.mark.slow),  # one sample a call: 4-5 s
+                                   pytest.param([7, 13, 101, 997, 1, 2], id="primes"), pytest.param([1470], id="1470"),
+                                   pytest.param([30000], id="big")])
 def test_every_feature_stream_equals_batch(sizes, fs):
     """All seven features (the beat tracker and the quick ones too), any chunking, 44.1 and 48 kHz."""
     x = noise(4.0, fs=fs, std=0.05, seed=9) + clicks(130, 4.0, fs=fs)

@@ -4,6 +4,7 @@ import os
 import subprocess
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from engine import render
@@ -104,6 +105,7 @@ def test_trajectories_png_and_gif(tmp_path):
     assert sum(not np.array_equal(arms[k], arms[k - 1]) for k in range(1, 10)) >= 8
 
 
+@pytest.mark.slow
 def test_cli_renders_npy_and_record_npz(tmp_path):
     np.save(tmp_path / "m.npy", _motion().reshape(-1, 66).astype(np.float32))
     np.savez(tmp_path / "rec.npz", poses=_motion())

@@ -140,6 +140,7 @@ def test_gen_zero_trains_exactly_like_plain_training(tiny, tmp_path):
             assert torch.equal(tensor, plain[name]), (run, name)
 
 
+@pytest.mark.slow
 def test_auto_conditioned_training_learns_is_deterministic_and_resumes(tiny, tmp_path):
     # recovery windows off: on the tiny set they slow the learning this checks (resume with them: test_train)
     ac = ["--auto-condition", "3,3", "--auto-condition-warmup", "1", "--recovery", "0"]

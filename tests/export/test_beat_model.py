@@ -67,6 +67,7 @@ def test_feature_caches_of_3_and_5_features_do_not_collide(beat_run):
     assert np.array_equal(load_dataset(root, features=FIVE_NAMES).recordings[0].features, rec5.features)
 
 
+@pytest.mark.slow
 def test_engine_runs_the_five_feature_model_on_audio(beat_run, tmp_path):
     """`dancer run` on a WAV: the stream computes the model's 5 features, the recording holds them."""
     root, _, onnx_path = beat_run

@@ -12,6 +12,8 @@ import soundfile
 
 from peers import need_program
 
+pytestmark = pytest.mark.slow  # every test here, or the fixture they share, takes 5 s or more on 2 cores
+
 STYLES = ["cha-cha", "rock", "swing-jazz", "piano-strings"]  # Latin, backbeat, swing, no drums
 SECONDS = 20.0
 F_MIN = 0.8  # the causal F-measure target, on the mean

@@ -20,6 +20,8 @@ from export.evaluate.conditions import condition_features
 from export.evaluate.report import true_r
 from export.evaluate.rollout import rollout_conditions
 
+pytestmark = pytest.mark.slow  # every test here, or the fixture they share, takes 5 s or more on 2 cores
+
 SECONDS = 8.0  # > PRIME_S + SCORE_FROM_S, and long enough for 2 s kinetic windows
 
 

@@ -17,6 +17,8 @@ from export.data.dataset import load_dataset
 from export.evaluate.report import headline, headline_markdown, report_markdown
 from project_files import ROOT
 
+pytestmark = pytest.mark.slow  # every test here, or the fixture they share, takes 5 s or more on 2 cores
+
 SECONDS = 8.0  # the evaluate tests' tiny setup (tests/export/test_evaluate.py)
 CHANGE_S, NEW_BPM = 5.0, 90.0  # a tempo change declared for the beat stimulus
 

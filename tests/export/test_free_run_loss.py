@@ -256,6 +256,7 @@ def test_the_pools_sounds_are_silence_and_a_white_noise_other_than_the_evaluatio
     assert (np.abs(noise - silence)[:, 1:].min(0) > 1.0).all()  # both fluxes of every row: a sound, not silence
 
 
+@pytest.mark.slow
 def test_a_few_updates_on_the_speed_term_bring_a_too_fast_free_run_towards_the_dancers_speed():
     """A fresh network's draws are wide: its free run moves far faster than this calm dance."""
     torch.manual_seed(0)
@@ -274,6 +275,7 @@ def test_a_few_updates_on_the_speed_term_bring_a_too_fast_free_run_towards_the_d
     assert np.mean(before[-5:]) < 0.5 * np.mean(before[:5])
 
 
+@pytest.mark.slow
 def test_the_option_trains_and_rejects_bad_values(tmp_path, capsys):
     data = write_tiny_dataset(tmp_path / "d", frames=120)
     assert train_run(data, tmp_path / "run", "--epochs", "1", "--seq-len", "80", "--free-run", "5",

@@ -19,6 +19,7 @@ def _weights(path):
     return torch.load(path, weights_only=False)["model"]
 
 
+@pytest.mark.slow
 def test_the_stages_run_in_turn_each_from_the_last_and_final_is_the_last(tmp_path, capsys):
     data = write_tiny_dataset(tmp_path / "d", frames=120)
     run = tmp_path / "run"
@@ -58,6 +59,7 @@ def test_by_default_the_stages_finish_a_residual_run_in_one_process_only():
     assert default_stages(ns(free_run_stages=1), velocity_head=True, world=1) == 1  # asked for: given
 
 
+@pytest.mark.slow
 def test_epochs_0_runs_the_stages_alone_on_the_init_model(tmp_path, capsys):
     data = write_tiny_dataset(tmp_path / "d", frames=120)
     assert train_run(data, tmp_path / "base", "--epochs", "1") == 0  # a model trained before, no stages

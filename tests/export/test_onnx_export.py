@@ -145,6 +145,7 @@ def test_cli_missing_checkpoint_exits_2(tmp_path):
     assert res.stderr.strip().splitlines()[-1].startswith("dancer export: error:") and "missing.pt" in res.stderr
 
 
+@pytest.mark.slow
 def test_cli_exports_a_saved_checkpoint(tmp_path, random_checkpoint_dict):
     ckpt = tmp_path / "best.pt"
     torch.save(random_checkpoint_dict, ckpt)

@@ -39,6 +39,7 @@ def bandai_set(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_velocity_head_beats_constant_velocity_on_held_out_real_dance(bandai_set):
     run, model, report = bandai_set / "run", bandai_set / "vel.onnx", bandai_set / "report"
     assert cli.main(["train", "--data", str(bandai_set / "ds"), "--out", str(run), "--seq-len", "100",

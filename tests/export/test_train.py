@@ -64,6 +64,7 @@ def test_checkpoint_holds_everything_to_resume_and_export(tiny, tmp_path):
     assert float(rows[1]["val_nll"]) < float(rows[0]["val_nll"])
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_and_resume_continues_exactly(tiny, tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
     assert _train(tiny, straight, "--epochs", "3") == 0
@@ -104,6 +105,7 @@ def test_max_minutes_ends_training_gracefully(tiny, tmp_path):
     (["--data", "{tiny}", "--out", "{tmp}/run", "--preset", "huge"], "unknown preset 'huge'"),
     (["--data", "{tiny}", "--out", "{tmp}/run", "--resume"], "last.pt"),
 ])
+@pytest.mark.slow
 def test_bad_input_exits_2_with_one_line(tiny, tmp_path, args, expect):
     args = [a.format(tmp=tmp_path, tiny=tiny) for a in args]
     proc = _run_cli(DANCER, "train", *args)

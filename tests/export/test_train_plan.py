@@ -47,6 +47,7 @@ def _epochs_run(folder) -> int:
         return len(list(csv.DictReader(f)))
 
 
+@pytest.mark.slow
 def test_the_plan_comes_before_the_first_update_and_names_the_stages_that_then_run(tiny, tmp_path, capsys,
                                                                                 monkeypatch):
     seen_before_first_epoch = []

@@ -77,6 +77,7 @@ def test_held_spread_loss_is_the_nll_whose_gen_frames_move_means_and_weights_not
     assert float(mu.grad[:, gen].abs().max()) > 0.0 and float(pi.grad[:, gen].abs().max()) > 0.0
 
 
+@pytest.mark.slow
 def test_training_with_the_recipe_options_writes_the_closed_loop_columns_and_a_body_range(tmp_path):
     from tiny_dataset import read_metrics, train_run, write_tiny_dataset
 

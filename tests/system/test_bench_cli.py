@@ -13,6 +13,8 @@ import pytest
 from engine.cli import main
 from engine.loop import PARTS
 
+pytestmark = pytest.mark.slow  # every test here, or the fixture they share, takes 5 s or more on 2 cores
+
 SECONDS = 2.0
 # a child-process prelude that makes `import torch` fail as if torch were not installed
 NO_TORCH = ("import sys\nclass _NoTorch:\n    def find_spec(self, name, path=None, target=None):\n"

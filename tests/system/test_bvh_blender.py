@@ -17,10 +17,11 @@ from engine.contract import FPS, SAMPLE_RATE
 from engine.model import DancerModel
 from engine.skeleton import INDEX
 
+pytestmark = pytest.mark.slow  # every test here, or the fixture they share, takes 5 s or more on 2 cores
+
 FPS_TOLERANCE = 1e-3  # Blender keeps 1 / Frame Time: 30.00003 for "0.0333333"
 
 
-@pytest.mark.slow
 def test_blender_reads_a_60_s_generated_dance_frame_for_frame(tmp_path, random_model_path):
     song = generate_dance(tmp_path, random_model_path)
     motion = np.load(tmp_path / "dance.npy")

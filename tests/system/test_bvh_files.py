@@ -17,6 +17,8 @@ from engine.contract import FPS, SAMPLE_RATE
 from engine.model import DancerModel
 from engine.skeleton import INDEX, REST_POSE_WORLD_M, joint_bone_lengths
 
+pytestmark = pytest.mark.slow  # every test here, or the fixture they share, takes 5 s or more on 2 cores
+
 
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory, random_model_path):

@@ -65,6 +65,7 @@ class LibloReceiver:
 
 
 @pytest.mark.timing
+@pytest.mark.slow
 def test_run_on_a_wav_file_streams_complete_bundles_and_records_after_sigterm(random_model_path, wav, tmp_path,
                                                                               oscdump_and_pyliblo3):
     dump_port, liblo_port = free_port(), free_port()

@@ -31,7 +31,7 @@ from peers import need_program  # noqa: E402
 JACK_RATE = 48_000
 PLAY_S = 3.0
 
-pytestmark = pytest.mark.peers
+pytestmark = [pytest.mark.peers, pytest.mark.slow]  # one JACK server start each: 5-6 s
 MIN_INTACT_S = 1.0  # with input lost, the stretch before the first loss still compares: at least 1 s of it
 
 

@@ -101,6 +101,7 @@ def parse_status(fields: list[str]) -> tuple:
 
 @pytest.mark.peers
 @pytest.mark.timing  # fps and frame counts over Pd's wall-clock delays
+@pytest.mark.slow
 def test_pd_sets_controls_reads_status_and_errors_and_receives_poses(random_model_path, tmp_path):
     need_program("pd", "puredata-core")
     control_port, pose_port, frame_port = free_port(), free_port(), free_port()

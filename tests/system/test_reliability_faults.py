@@ -188,6 +188,7 @@ def _wait_frames(path: str, n: int, timeout_s: float) -> None:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+@pytest.mark.slow
 def test_recording_stays_readable_when_the_process_is_signalled(random_model_path, tmp_path, sig):
     # SIGTERM: every emitted frame is flushed (the status log's last frame count is in the file).
     # SIGKILL: nothing can be flushed, but the file must still load, holding the frames of its
@@ -223,6 +224,7 @@ def test_recording_stays_readable_when_the_process_is_signalled(random_model_pat
 # Starved of CPU
 
 @pytest.mark.timing
+@pytest.mark.slow
 def test_cpu_starvation_is_counted_and_recovers_without_a_burst(random_model_path, no_gc):
     """A hog process pinned to the engine's CPU, plus SIGSTOP for 0.3 s (a hard starve), while the
     engine runs in a child: overruns are counted and the frames after the stall keep the 30 Hz grid

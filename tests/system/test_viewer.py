@@ -359,6 +359,7 @@ def test_pause_button_stops_frames_and_mouse_drag_orbits_the_camera(page, live):
 
 # ----- the command line --------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_run_view_serves_frames_and_non_loopback_view_needs_allow(random_model_path):
     import subprocess
     import sys
@@ -466,6 +467,7 @@ def beat_live(tmp_path_factory):
     viewer.close()
 
 
+@pytest.mark.slow
 def test_view_shows_every_model_feature_and_a_pulse_on_each_beat(browser, beat_live):
     engine, viewer = beat_live
     with connect(f"ws://127.0.0.1:{viewer.address[1]}/ws") as ws:
