@@ -9,14 +9,12 @@ is ~2-3x; measured 1.7x for 5,5 on a shared 2-core machine (32 x 300 frames, rea
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import torch
 
 from export.model import MDRNN, PRESETS, mdn_nll
 from export.train.autocondition import autoconditioned_rollout
-from timing import bench_median_s  # noqa: E402
+from timing import bench_median_s, paired_ratio  # noqa: E402
 
 BATCH, SEQ_LEN = 32, 300  # the default batch: per-step overhead is fixed, so a smaller batch costs relatively more
 ROUNDS = 3
@@ -31,15 +29,6 @@ def _update(model, opt, x, y, gt, gen):
     opt.step()
 
 
-def _seconds(fn) -> float:
-    times = []
-    for _ in range(ROUNDS):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return sorted(times)[ROUNDS // 2]
-
-
 @pytest.mark.parametrize("gt, gen", [(5, 5), (10, 5), (10, 10)])
 def test_bench_auto_conditioned_update(benchmark, gt, gen):
     previous = torch.get_num_threads()
@@ -50,9 +39,11 @@ def test_bench_auto_conditioned_update(benchmark, gt, gen):
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
         g = torch.Generator().manual_seed(0)
         x, y = torch.rand(BATCH, SEQ_LEN, 69, generator=g), torch.rand(BATCH, SEQ_LEN, 66, generator=g)
-        _update(model, opt, x, y, gt, gen)  # warm-up: oneDNN primitive creation
-        plain_s = _seconds(lambda: _update(model, opt, x, y, SEQ_LEN, 0))
-        ratio = bench_median_s(benchmark, lambda: _update(model, opt, x, y, gt, gen), rounds=ROUNDS, warmup=0) / plain_s
+        plain, auto = (lambda: _update(model, opt, x, y, SEQ_LEN, 0)), (lambda: _update(model, opt, x, y, gt, gen))
+        # the asserted ratio: each round times both back to back (after one warm-up call each: oneDNN
+        # primitive creation); the table's figure is pytest-benchmark's own rounds of the update
+        ratio, plain_s = paired_ratio(auto, plain, ROUNDS)
+        bench_median_s(benchmark, auto, rounds=1 if benchmark.disabled else ROUNDS, warmup=0)  # the figure only
         benchmark.extra_info["plain_frames_per_s"] = BATCH * SEQ_LEN / plain_s
         benchmark.extra_info["auto_conditioned_over_plain"] = ratio
         assert ratio < MAX_RATIO

@@ -31,3 +31,20 @@ def bench_median_s(benchmark, fn, rounds: int, warmup: int = 10, iterations: int
         for _ in range(iterations):
             fn()
     return median_s(batch, rounds, warmup) / iterations
+
+
+def paired_ratio(fn, baseline, rounds: int) -> tuple[float, float]:
+    """(median over `rounds` of time(fn()) / time(baseline()), the baseline's median seconds), the two
+    timed back to back in each round after one untimed call each: a neighbour's load that comes and
+    goes then slows both sides of a pair alike, where two separate medians can each catch a different
+    moment."""
+    fn(), baseline()
+    ratios, base_s = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        fn()
+        t1 = time.perf_counter()
+        baseline()
+        base_s.append(time.perf_counter() - t1)
+        ratios.append((t1 - t0) / base_s[-1])
+    return float(np.median(ratios)), float(np.median(base_s))
