@@ -199,6 +199,15 @@ def export_graph(model, path: str | os.PathLike, opset: int = DEFAULT_OPSET) -> 
                           opset_version=int(opset), dynamo=False, do_constant_folding=True)
 
 
+def _shipped_dataset(dataset: dict) -> dict:
+    """The checkpoint's dataset facts for a model that leaves this machine: the folder's name, not
+    its absolute path (the id and the splits say which data it was)."""
+    out = dict(dataset)
+    if out.get("path"):
+        out["path"] = Path(out["path"]).name
+    return out
+
+
 def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
     """The `dancer` metadata JSON (contract fields + prime + training + quantization)."""
     cfg = dict(checkpoint["config"])
@@ -214,7 +223,7 @@ def build_metadata(checkpoint: dict, quantization: str = "none") -> dict:
         "hidden": [int(h) for h in cfg["hidden"]],
         "mixtures": int(cfg["mixtures"]),
         "sample_rate": int(checkpoint.get("sample_rate", SAMPLE_RATE)),
-        "dataset": checkpoint.get("dataset", {}),
+        "dataset": _shipped_dataset(checkpoint.get("dataset", {})),
         "training": {"preset": cfg.get("preset"), "head": head_name(cfg),
                      "velocity_dropout": float(cfg.get("velocity_dropout") or 0.0), "epoch": checkpoint.get("epoch"),
                      "best_val_nll": _json_number(checkpoint.get("best_val_nll"))},

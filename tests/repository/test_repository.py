@@ -32,6 +32,24 @@ def test_nothing_points_outside_the_repository():
     assert not hits, "references outside the repository:\n" + "\n".join(hits)
 
 
+# A machine's home or work folder, or this checkout's own absolute path, written into a file (the
+# dataset folder a model was trained from once went into its metadata as an absolute path).
+MACHINE_PATH = re.compile("|".join(re.escape("/" + top + "/") for top in ("home", "Users", "root", "work")))  # in parts: not matching itself
+
+
+def test_no_machine_paths_in_the_files_or_the_shipped_models():
+    here = str(ROOT)
+    hits = [f"{path.relative_to(ROOT)}:{n}: {line.strip()[:120]}"
+            for path, text in text_files().items()
+            for n, line in enumerate(text.splitlines(), 1)
+            if here in line or MACHINE_PATH.search(line)]
+    for model in sorted((ROOT / "models").glob("*.onnx")):  # the metadata a model carries out
+        data = model.read_bytes()
+        if here.encode() in data or MACHINE_PATH.search(data.decode("latin-1")):
+            hits.append(f"{model.relative_to(ROOT)}: a machine path in its metadata")
+    assert not hits, "machine paths:\n" + "\n".join(hits)
+
+
 def test_every_cited_document_exists():
     missing = [f"{path.relative_to(ROOT)}:{n}: docs/{name}"
                for path, text in text_files().items()
