@@ -85,7 +85,10 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         run_dir = run_dir / "stages" / str(args["stage"])  # RUN/final.pt: its curves are the last stage's
     rows = _metrics_rows(run_dir) if run_dir else []
     parity = report["parity"]
-    data_dir = "data/synth" if str(dataset.get("id", "")).startswith("synth") else "DATASET_DIR"
+    dataset_id = str(dataset.get("id", ""))
+    # the folder _synth_command writes: data/synth2 for version 2 (synth-data's default), data/synth for version 1
+    data_dir = ("data/synth2" if not dataset_id.startswith("synth-v1") else "data/synth") \
+        if dataset_id.startswith("synth") else "DATASET_DIR"
     run_name = f"runs/{out.stem}"
 
     lines = [
@@ -149,7 +152,7 @@ def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, ou
         "## Reproduce",
         "",
         "```",
-        _synth_command(str(dataset.get("id", ""))) if data_dir == "data/synth" else "# your dataset folder",
+        _synth_command(str(dataset.get("id", ""))) if data_dir != "DATASET_DIR" else "# your dataset folder",
         # a fine-tune: its starting point is another run's, which this checkpoint does not describe
         *([f"# fine-tuned from {origin['init']}: train that first (the notes below give the whole chain)"]
           if origin.get("init") else []),
