@@ -389,10 +389,9 @@ class Engine:
         pi, mu, sigma = self.model.step(frame)
         self._marks[0] = time.perf_counter()
         poses = self._draw(pi, mu, sigma)  # (B, 66) metres: for the rule and what is fed back
-        self.model_poses, self.last_poses, bad, body_ok = self.rule.apply(poses, self.sampler.last_bad, self.last_poses)
-        if bad.any():
-            self.stats["resets"] += int(bad.sum())
-            self.stats["collapses"] += int((~body_ok).sum())
+        self.model_poses, self.last_poses, bad, _ = self.rule.apply(poses, self.sampler.last_bad, self.last_poses)
+        if bad.any():  # the rule keeps the counts per dancer; stats shows their sums
+            self.stats["resets"], self.stats["collapses"] = int(self.rule.resets.sum()), int(self.rule.collapses.sum())
         self._marks[1] = time.perf_counter()
         return self.last_pose
 

@@ -29,23 +29,31 @@ def head_name(cfg: dict) -> str:
     return "residual" if cfg.get("residual") else "absolute"
 
 
+def _data_folder(dataset_id: str) -> str | None:
+    """Where `dancer synth-data` writes a dataset of this id: data/synth for version 1 (--version 1),
+    data/synth2 for version 2 (the default); None for a dataset that is not synthetic."""
+    if not dataset_id.startswith("synth"):
+        return None
+    return "data/synth" if dataset_id.startswith("synth-v1") else "data/synth2"
+
+
 def _synth_command(dataset_id: str) -> str:
-    """The `dancer synth-data` line that writes a dataset of this id, its non-default options spelled
-    out: version 2 synth-v2-seed{S}-{D}x{N}-{L}s (seed, dancers, songs, seconds), version 1
-    synth-v1-seed{S}-{D}x{N}x{T}-{L}s (seed, dancers, stimuli, takes, seconds)."""
+    """The `dancer synth-data` line that writes a dataset of this id into _data_folder(dataset_id),
+    its non-default options spelled out: version 2 synth-v2-seed{S}-{D}x{N}-{L}s (seed, dancers,
+    songs, seconds), version 1 synth-v1-seed{S}-{D}x{N}x{T}-{L}s (seed, dancers, stimuli, takes, seconds)."""
     m2 = re.fullmatch(r"synth-v2-seed(\d+)-(\d+)x(\d+)-([\d.]+)s", dataset_id)
     if m2:
         seed, dancers, songs, seconds = int(m2[1]), int(m2[2]), int(m2[3]), float(m2[4])
         extra = [f"--seed {seed}"] * (seed != 0) + [f"--dancers {dancers}"] * (dancers != 6) + \
             [f"--songs {songs}"] * (songs != 24) + [f"--seconds {seconds:g}"] * (seconds != 60)
-        return " ".join(["dancer synth-data --out data/synth2", *extra])
+        return " ".join([f"dancer synth-data --out {_data_folder(dataset_id)}", *extra])
     m = re.fullmatch(r"synth-v1-seed(\d+)-(\d+)x\d+x(\d+)-([\d.]+)s", dataset_id)
     if not m:
         return "dancer synth-data --out data/synth2"
     seed, dancers, takes, seconds = int(m[1]), int(m[2]), int(m[3]), float(m[4])
     extra = [f"--seed {seed}"] * (seed != 0) + [f"--dancers {dancers}"] * (dancers != 3) + \
         [f"--takes {takes}"] * (takes != 3) + [f"--seconds {seconds:g}"] * (seconds != 60)
-    return " ".join(["dancer synth-data --out data/synth --version 1", *extra])
+    return " ".join([f"dancer synth-data --out {_data_folder(dataset_id)} --version 1", *extra])
 
 
 def _train_command(args: dict, data: str, run_dir: str) -> str:
@@ -85,10 +93,6 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
         run_dir = run_dir / "stages" / str(args["stage"])  # RUN/final.pt: its curves are the last stage's
     rows = _metrics_rows(run_dir) if run_dir else []
     parity = report["parity"]
-    dataset_id = str(dataset.get("id", ""))
-    # the folder _synth_command writes: data/synth2 for version 2 (synth-data's default), data/synth for version 1
-    data_dir = ("data/synth2" if not dataset_id.startswith("synth-v1") else "data/synth") \
-        if dataset_id.startswith("synth") else "DATASET_DIR"
     run_name = f"runs/{out.stem}"
 
     lines = [
@@ -136,15 +140,16 @@ def model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_pa
                       "(export/train/closed_loop.py closed_loop_check): the bare model danced 30 s on its own samples, 16 runs, "
                       "the fraction of frames within the engine's divergence margin and its speed over the "
                       "recording's."]
-    lines += _reproduce_lines(args, dataset, data_dir, run_name, out, "int8" in parity)
+    lines += _reproduce_lines(args, str(dataset.get("id", "")), run_name, out, "int8" in parity)
     return "\n".join(lines)
 
 
-def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, out: Path, int8: bool) -> list[str]:
+def _reproduce_lines(args: dict, dataset_id: str, run_name: str, out: Path, int8: bool) -> list[str]:
     """The card's Reproduce section: the data, the train command(s) and the export."""
     # a free-run stage (export/train/free_run_stages.py) reproduces as the one command that ran it
     origin = dict(args.get("stage_of") or args)
-    train_line = _train_command(origin, data_dir, run_name)
+    data_dir = _data_folder(dataset_id)
+    train_line = _train_command(origin, data_dir or "DATASET_DIR", run_name)
     checkpoint_name = "best.pt" if not args.get("stage") else \
         FINAL_NAME if args["stage"] == args.get("stage_count") else f"stages/{args['stage']}/best.pt"
     return [
@@ -152,7 +157,7 @@ def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, ou
         "## Reproduce",
         "",
         "```",
-        _synth_command(str(dataset.get("id", ""))) if data_dir != "DATASET_DIR" else "# your dataset folder",
+        _synth_command(dataset_id) if data_dir else "# your dataset folder",
         # a fine-tune: its starting point is another run's, which this checkpoint does not describe
         *([f"# fine-tuned from {origin['init']}: train that first (the notes below give the whole chain)"]
           if origin.get("init") else []),
@@ -168,6 +173,7 @@ def _reproduce_lines(args: dict, dataset: dict, data_dir: str, run_name: str, ou
         "last digits.",
         "",
     ]
+
 
 def write_model_card(checkpoint: dict, checkpoint_path: str | None, report: dict, n_parameters: int,
                      notes: str | None = None) -> Path:
