@@ -14,13 +14,9 @@ data is on disk: readable whole after SIGKILL, at most a second behind.
 from __future__ import annotations
 
 from engine.bvh import BvhAppender
+from engine.files import beside
 from engine.recorder import NpyAppender, Recorder
 from engine.wav_appender import WavAppender
-
-
-def sidecar(path: str, suffix: str) -> str:
-    """take.bvh -> take<suffix> (take.wav, take.features.npy)."""
-    return (path[:-4] if path.lower().endswith(".bvh") else path) + suffix
 
 
 class AudioTap:
@@ -45,10 +41,10 @@ class BvhRecorder(Recorder):
     def __init__(self, path: str, engine):
         self.path = path
         poses = BvhAppender(path, engine.model.bone_lengths)
-        feats = NpyAppender(sidecar(path, ".features.npy"), (int(engine.model.n_features),))
+        feats = NpyAppender(beside(path, ".features.npy"), (int(engine.model.n_features),))
         self.wav = None
         source = engine.source
         if source is not None and getattr(source, "kind", None) == "audio" and source.feature_stream is not None:
-            self.wav = WavAppender(sidecar(path, ".wav"), source.sample_rate, source.channels)
+            self.wav = WavAppender(beside(path, ".wav"), source.sample_rate, source.channels)
             source.feature_stream = AudioTap(source.feature_stream, self.wav, engine)
         self._start(poses, feats, *([self.wav] if self.wav is not None else []))

@@ -32,6 +32,12 @@ def atomic_output(path: str, what: str = "--out"):
         raise
 
 
+def beside(path: str, suffix: str) -> str:
+    """The file that goes with a BVH: take.bvh -> take<suffix> (take.wav, take.features.npy); a name
+    without .bvh gets the suffix appended."""
+    return (path[:-4] if path.lower().endswith(".bvh") else path) + suffix
+
+
 def _remove(path: str) -> None:
     with contextlib.suppress(OSError):
         os.remove(path)

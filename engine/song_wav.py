@@ -10,19 +10,13 @@ from __future__ import annotations
 import os
 import shutil
 
-from engine.files import atomic_output
-
-
-def wav_beside(bvh_path: str) -> str:
-    """take.bvh -> take.wav (any other name gets .wav appended)."""
-    stem = bvh_path[:-4] if bvh_path.lower().endswith(".bvh") else bvh_path
-    return stem + ".wav"
+from engine.files import atomic_output, beside
 
 
 def write_song_beside(bvh_path: str, song_path: str, audio=None, sample_rate: int | None = None) -> str:
     """Write the song as bvh_path's WAV (atomically). audio (N,) or (N, C) and its rate, when already
     loaded, spare re-reading a non-WAV song. -> the WAV's path (the song itself when it already is it)."""
-    out = wav_beside(bvh_path)
+    out = beside(bvh_path, ".wav")
     if os.path.exists(out) and os.path.samefile(out, song_path):
         return out  # the song already lies beside the BVH under that name
     with atomic_output(out) as tmp:

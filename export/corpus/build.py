@@ -24,12 +24,13 @@ from pathlib import Path
 import numpy as np
 import soundfile
 
+from engine.audio_io import write_wav
 from export.corpus import CORPUS_VERSION, DEFAULT_SECONDS, DEFAULT_SEED
 from export.corpus import nobeat
 from export.corpus.arrange import arrange
 from export.corpus.degrade import OUT_SAMPLE_RATE_HZ, degrade
 from export.corpus.midi import JITTER_STD_MAX_S, JITTER_STD_MIN_S, write_midi
-from export.corpus.render import SAMPLE_RATE_HZ, SOUNDFONT_PATH, check_tools, normalise_peak, render_midi, write_pcm16
+from export.corpus.render import SAMPLE_RATE_HZ, SOUNDFONT_PATH, check_tools, normalise_peak, render_midi
 from export.corpus.styles import STYLES
 from export.corpus.tempo import TempoMap, bpm_to_tempo_us, build_tempo_map, plan_segments, tempo_us_to_bpm
 
@@ -114,7 +115,7 @@ def render_song(spec: SongSpec, out: Path, degraded: bool = True) -> dict:
     midi_path = out / "midi" / f"{spec.id}.mid"
     write_midi(midi_path, style, notes, sections, tempo, end_tick, jitter_std_s, rng)
     clean_rel = f"audio/{spec.id}.wav"
-    write_pcm16(out / clean_rel, normalise_peak(render_midi(midi_path, n_samples)), SAMPLE_RATE_HZ)
+    write_wav(out / clean_rel, normalise_peak(render_midi(midi_path, n_samples)), SAMPLE_RATE_HZ)
     entry = _entry_common(spec.id, "song", spec.split, out, clean_rel, degraded, spec.seed)
     beat_list = [float(b) for b in beats]
     _write_beats(out / "beats" / f"{spec.id}.beats.txt", beat_list)
@@ -171,7 +172,7 @@ def render_no_beat(kind: str, split: str, seed: int, seconds: float, out: Path, 
     else:
         raise ValueError(f"unknown no-beat kind {kind!r}")
     clean_rel = f"audio/{item_id}.wav"
-    write_pcm16(out / clean_rel, normalise_peak(audio), SAMPLE_RATE_HZ)
+    write_wav(out / clean_rel, normalise_peak(audio), SAMPLE_RATE_HZ)
     _write_beats(out / "beats" / f"{item_id}.beats.txt", [])
     entry = _entry_common(item_id, "no_beat", split, out, clean_rel, degraded, seed)
     entry.update({"style": f"no_beat-{kind}", "no_beat_kind": kind, "meter": None, "bpm": None,
@@ -189,7 +190,7 @@ def _entry_common(item_id: str, kind: str, split: str, out: Path, clean_rel: str
     if degraded:
         dirty, params = degrade(clean, sr, seed + 1)
         rel = f"degraded/{item_id}.wav"
-        write_pcm16(out / rel, dirty, OUT_SAMPLE_RATE_HZ)
+        write_wav(out / rel, dirty, OUT_SAMPLE_RATE_HZ)
         entry.update({"degraded_path": rel, "degraded_sample_rate": OUT_SAMPLE_RATE_HZ, "degradation": params})
     return entry
 

@@ -61,8 +61,3 @@ def normalise_peak(audio: np.ndarray, peak_dbfs: float = PEAK_DBFS) -> np.ndarra
     """Scale so that max |audio| is `peak_dbfs` (silence stays silence)."""
     peak = float(np.max(np.abs(audio))) if audio.size else 0.0
     return audio if peak == 0.0 else audio * (10.0 ** (peak_dbfs / 20.0) / peak)
-
-
-def write_pcm16(path: Path, audio: np.ndarray, sample_rate: int) -> None:
-    """16-bit PCM WAV; the input must already be within [-1, 1]."""
-    soundfile.write(str(path), np.clip(audio, -1.0, 1.0), int(sample_rate), subtype="PCM_16", format="WAV")

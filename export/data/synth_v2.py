@@ -39,12 +39,13 @@ import numpy as np
 import soundfile as sf
 from tqdm import tqdm
 
+from engine.audio_io import write_wav
 from engine.contract import AUDIO_DIR, FPS, JOINTS, MANIFEST_NAME, MOTION_DIR, SAMPLE_RATE, SPLITS
 from engine.errors import UsageError
 from export.corpus.build import SongSpec, render_song
 from export.corpus.degrade import OUT_SAMPLE_RATE_HZ, resample
 from export.corpus.nobeat import sustained_chord, white_noise
-from export.corpus.render import check_tools, normalise_peak, write_pcm16
+from export.corpus.render import check_tools, normalise_peak
 from export.corpus.styles import STYLES
 from export.data.synth import (COUPLINGS, _ou, coupling_summary, dance, dancer_style, drive_ranges, drives,
                           measured_couplings, stimulus_features)
@@ -127,7 +128,7 @@ def _render(task: tuple) -> dict:
     entry = render_song(spec, out, degraded=heard)
     if heard:
         dirty, _ = sf.read(str(out / entry["degraded_path"]), dtype="float64")
-        write_pcm16(out / entry["clean_path"], normalise_peak(resample(dirty, OUT_SAMPLE_RATE_HZ, SAMPLE_RATE)),
+        write_wav(out / entry["clean_path"], normalise_peak(resample(dirty, OUT_SAMPLE_RATE_HZ, SAMPLE_RATE)),
                     SAMPLE_RATE)
         (out / entry["degraded_path"]).unlink()
         entry["heard_through"] = "microphone chain (export/corpus/degrade.py), resampled to 44.1 kHz"
@@ -208,9 +209,9 @@ def _render_songs(out: Path, specs: list[SongSpec], seed: int, seconds: float, p
     shutil.rmtree(out / "degraded", ignore_errors=True)
     n_chord = int(round(seconds * SAMPLE_RATE))
     chord = normalise_peak(sustained_chord(seconds, out / "midi" / "chord.mid"))[:n_chord]
-    write_pcm16(out / AUDIO_DIR / "chord.wav", chord, SAMPLE_RATE)
+    write_wav(out / AUDIO_DIR / "chord.wav", chord, SAMPLE_RATE)
     noise = normalise_peak(white_noise(seconds, np.random.default_rng([seed, 2004])))
-    write_pcm16(out / AUDIO_DIR / "noise.wav", noise, SAMPLE_RATE)
+    write_wav(out / AUDIO_DIR / "noise.wav", noise, SAMPLE_RATE)
     return entries
 
 
