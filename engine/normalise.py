@@ -65,7 +65,9 @@ def fit_feature_norm(features: np.ndarray, names=FEATURE_NAMES) -> list[dict]:
     features: (T, F) raw values in `names` order (default the 3 FEATURE_NAMES). pulse_clarity is
     clipped to [0, 1], the fluxes are log10 z-scored, beat_sin / beat_cos (confidence x sin/cos of the
     beat phase) are clipped to [-1, 1], already their range: a z-score would stretch the beatless
-    recordings' zeros and the phase circle differently per axis. Returns a JSON-able list, one dict
+    recordings' zeros and the phase circle differently per axis. `onset`, a mean spectral flux like
+    the sub-band fluxes, is log10 z-scored as they are; `loudness` is clipped to [0, 1], its range by
+    definition (docs/features.md, "Quick features"). Returns a JSON-able list, one dict
     per feature, as stored in the model metadata under `feature_norm`.
     """
     names = tuple(names)
@@ -76,7 +78,9 @@ def fit_feature_norm(features: np.ndarray, names=FEATURE_NAMES) -> list[dict]:
             norm.append({"name": name, "kind": "clip", "lo": 0.0, "hi": 1.0})
         elif name in ("beat_sin", "beat_cos"):
             norm.append({"name": name, "kind": "clip", "lo": -1.0, "hi": 1.0})
-        elif name in ("flux_low", "flux_high"):
+        elif name == "loudness":
+            norm.append({"name": name, "kind": "clip", "lo": 0.0, "hi": 1.0})
+        elif name in ("flux_low", "flux_high", "onset"):
             logged = np.log10(np.maximum(feats[:, col], 0.0) + FLUX_EPS)
             std = float(logged.std()) if logged.size else 1.0
             norm.append({"name": name, "kind": "log10_zscore", "eps": FLUX_EPS,

@@ -151,7 +151,7 @@ def forward_kinematics(angles: dict[str, tuple], n_frames: int, offsets: np.ndar
     return pos
 
 
-def _ou(rng: np.random.Generator, n: int, tau_s: float, sd: float) -> np.ndarray:
+def ou_walk(rng: np.random.Generator, n: int, tau_s: float, sd: float) -> np.ndarray:
     """Smooth random wander: an Ornstein-Uhlenbeck process (T,) with stationary std sd."""
     a = np.exp(-1.0 / (tau_s * FPS))
     w = rng.standard_normal(n) * sd * np.sqrt(1 - a * a)
@@ -183,7 +183,7 @@ def step_phase(body: np.ndarray, tempo_bpm: float | None, style: dict, rng: np.r
     """Beat phase (T,) radians; phase 0 mod 2 pi = on the beat once locked."""
     n = len(body)
     beat_hz = (tempo_bpm or 100.0) / 60.0
-    free_w = 2 * np.pi * beat_hz * style["tempo_ratio"] * (1.0 + _ou(rng, n, 4.0, 0.06))
+    free_w = 2 * np.pi * beat_hz * style["tempo_ratio"] * (1.0 + ou_walk(rng, n, 4.0, 0.06))
     pull = BEAT_PULL_RAD_S * body if tempo_bpm else np.zeros(n)
     beat_w = 2 * np.pi * beat_hz
     dt = 1.0 / FPS
@@ -205,9 +205,9 @@ def dance(feats: np.ndarray, tempo_bpm: float | None, style: dict, ranges: dict,
     n = len(feats)
     d = drives(feats, ranges)
     gain = {c["drive"]: c["strength"] for c in COUPLINGS}
-    body = DRIVE_BASE["body"] + gain["body"] * d["body"] * (1 + _ou(rng, n, 6.0, 0.08))
-    hand = DRIVE_BASE["hand"] + gain["hand"] * d["hand"] * (1 + _ou(rng, n, 6.0, 0.08))
-    bounce = DRIVE_BASE["bounce"] + gain["bounce"] * d["bounce"] * (1 + _ou(rng, n, 6.0, 0.08))
+    body = DRIVE_BASE["body"] + gain["body"] * d["body"] * (1 + ou_walk(rng, n, 6.0, 0.08))
+    hand = DRIVE_BASE["hand"] + gain["hand"] * d["hand"] * (1 + ou_walk(rng, n, 6.0, 0.08))
+    bounce = DRIVE_BASE["bounce"] + gain["bounce"] * d["bounce"] * (1 + ou_walk(rng, n, 6.0, 0.08))
     phi = step_phase(d["body"], tempo_bpm, style, rng) if phase is None else phase
     half = phi / 2  # one step cycle = two beats (left step, right step)
     arm = phi if phase is None else phi * style["arm_ratio"]  # the arms' own beat (slow arms: 0.5)
@@ -217,7 +217,7 @@ def dance(feats: np.ndarray, tempo_bpm: float | None, style: dict, ranges: dict,
 
     # Whole body: slow turning, side sway with the steps.
     sway = 0.0 if bar_phase is None else s["bar_sway"] * body * np.sin(bar_phase)  # a sway over the bar
-    ang["root"] = (z, 0.08 * body * np.sin(half) + sway, _ou(rng, n, 8.0, 0.35) + 0.3 * body * np.sin(half + 0.5))
+    ang["root"] = (z, 0.08 * body * np.sin(half) + sway, ou_walk(rng, n, 8.0, 0.35) + 0.3 * body * np.sin(half + 0.5))
     ang["t10"] = (s["lean"] + 0.15 * body * np.sin(phi), 0.12 * body * np.sin(half + 1.0), 0.3 * body * np.sin(half))
     ang["neck"] = (0.03 * body * np.sin(phi + 0.5), z, z)
     # Head: nods, bigger and doubled in time with high-band activity.

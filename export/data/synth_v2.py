@@ -47,8 +47,8 @@ from export.corpus.degrade import OUT_SAMPLE_RATE_HZ, resample
 from export.corpus.nobeat import sustained_chord, white_noise
 from export.corpus.render import check_tools, normalise_peak
 from export.corpus.styles import STYLES
-from export.data.synth import (COUPLINGS, _ou, coupling_summary, dance, dancer_style, drive_ranges, drives,
-                          measured_couplings, stimulus_features)
+from export.data.synth import (COUPLINGS, coupling_summary, dance, dancer_style, drive_ranges, drives,
+                               measured_couplings, ou_walk, stimulus_features)
 
 DATASET_VERSION = "synth-v2"
 TEMPO_RANGE_BPM = (60.0, 180.0)
@@ -171,7 +171,7 @@ def locked_phase(beats: np.ndarray | None, ratio: float, body: np.ndarray, rates
     ph = rng.uniform(0, 2 * np.pi)
     phi = np.empty(n)
     if beats is None or len(beats) < 2:
-        w = 2 * np.pi * rates["preferred_rate_hz"] * (1.0 + _ou(rng, n, 4.0, 0.06))
+        w = 2 * np.pi * rates["preferred_rate_hz"] * (1.0 + ou_walk(rng, n, 4.0, 0.06))
         for i in range(n):
             phi[i] = ph
             ph += dt * w[i]

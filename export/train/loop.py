@@ -167,7 +167,8 @@ def train(args, feature_names: list[str] | None, overall: OverallProgress | None
         log(f"then {stages} free-run stage(s), {sum(s['epochs'] for s in free_run_stages.STAGES[:stages])} epochs in all, "
             f"into {out / 'stages'}, the last one's best written to {out / free_run_stages.FINAL_NAME} "
             "(export/train/free_run_stages.py; --free-run-stages 0: none)"
-            + (f"; --max-minutes {args.max_minutes:g} covers them, {budget_s / 60:.1f} for this run" if args.max_minutes else ""))
+            + (f"; --max-minutes {args.max_minutes:g} covers them"
+               + (f", {budget_s / 60:.1f} for the teacher-forced run" if args.epochs else "") if args.max_minutes else ""))
     top = overall is None
     if top:  # the command itself (not one of its stages): say what it will do, then one bar for all of it
         plan = command_plan(run, recipe, progress, facts, stages, budget_s, time.monotonic() - t_loaded, log)

@@ -72,3 +72,24 @@ def test_a_model_naming_the_quick_features_gets_them_in_its_order():
     assert got.shape == (len(f["t"]), 3)
     assert np.array_equal(got[:, 0], f["loudness"]) and np.array_equal(got[:, 2], f["onset"])
     assert np.array_equal(got[:, 1], f["pc"])
+
+
+def test_the_quick_features_are_normalised_for_a_model_as_their_kind_asks():
+    """onset is a flux (heavy-tailed, linear in gain): log10 z-scored, so a 10 dB louder drum loop is a
+    shift, not a stretch; loudness is clipped to its 0..1 range, never rescaled by the training set."""
+    from engine.normalise import apply_feature_norm, fit_feature_norm
+
+    names = ("onset", "loudness")
+    quiet = np.stack([F.extract_all(drums(120, 8.0, seed=s) * 0.1, FS, beat=True, quick=True)[n]
+                      for s, n in zip((1, 1), names)], axis=1)
+    loud = quiet.copy()
+    loud[:, 0] *= 10.0  # the onset function of a louder take (linear in gain, as the fluxes)
+    norm = fit_feature_norm(np.concatenate([quiet, loud]), names)
+    assert [spec["kind"] for spec in norm] == ["log10_zscore", "clip"]
+    assert (norm[1]["lo"], norm[1]["hi"]) == (0.0, 1.0)
+    z_quiet, z_loud = apply_feature_norm(quiet, norm), apply_feature_norm(loud, norm)
+    assert abs(float(z_quiet[:, 0].mean())) > 0.3  # the two takes sit either side of the training mean
+    busy = quiet[:, 0] > 1e-2  # where there is onset energy the gain is a constant shift of the z-score
+    shift = z_loud[busy, 0] - z_quiet[busy, 0]
+    assert np.allclose(shift, shift.mean(), atol=0.02) and shift.mean() > 0
+    assert np.array_equal(z_quiet[:, 1], np.clip(quiet[:, 1], 0, 1).astype(np.float32))
