@@ -192,6 +192,10 @@ def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--free-run-body", type=float, default=BODY_WEIGHT, metavar="B",
                         help="the free-run loss's body and range term per metre of excess, against its speed term "
                              f"(default {BODY_WEIGHT:g})")
+    parser.add_argument("--free-run-rhythm", type=float, default=0.0, metavar="R",
+                        help="the free-run loss's rhythm term: R times one minus the correlation of the free run's "
+                             "part speeds with the dancer's, frame by frame, so the dance's pulses must fall where "
+                             "the dancer's do, on the beat (default 0: off; the free-run stages keep it)")
     parser.add_argument("--free-run-frames", type=int, default=150, metavar="N",
                         help="scored length of that free run in frames (default 150, 5 s)")
     parser.add_argument("--free-run-lead", type=int, default=60, metavar="N",
@@ -233,6 +237,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--free-run must be a non-negative weight")
     if not (args.free_run_body >= 0 and math.isfinite(args.free_run_body)):
         raise UsageError("--free-run-body must be a non-negative weight")
+    if not (args.free_run_rhythm >= 0 and math.isfinite(args.free_run_rhythm)):
+        raise UsageError("--free-run-rhythm must be a non-negative weight")
     if not (args.free_run_minutes >= 0 and math.isfinite(args.free_run_minutes)):
         raise UsageError("--free-run-minutes must be a non-negative number")
     if args.free_run_stages is not None and not 0 <= args.free_run_stages <= len(STAGES):

@@ -26,7 +26,9 @@ meets states minutes into a free run.
 The speed term compares, per second and per body part (both hands, both ankles, all joints, and
 the root's bounce over the feet), log(mean speed) of the free run with the dancer's own over the
 same frames and music: a free run may dance differently from the recording but not faster or
-calmer. Pool dancers that hear silence or noise (`--free-run-hear`) have no dancer to match and
+calmer. With `--free-run-rhythm R` it also asks for the dancer's rhythm: R times one minus the
+correlation of the two runs' part speeds frame by frame (`FreeRunScore.rhythm_term`), which only a
+dance whose pulses fall on the dancer's, and so on the beat, lowers. Pool dancers that hear silence or noise (`--free-run-hear`) have no dancer to match and
 are scored on the body term alone. The body term is the distance
 in metres (uprightness in cos) by which each measure of engine.plausibility leaves the training
 set's [lo, hi], plus by how far each coordinate leaves the training range (the engine's two
@@ -45,6 +47,9 @@ from export.model import MDRNN, mixture_sample
 
 CHUNK_FRAMES = 30  # truncated backpropagation: state and fed-back pose are cut every this many frames
 BLOCK_FRAMES = FPS  # the speed term compares one second at a time
+RHYTHM_SMOOTH_FRAMES = 3  # the rhythm term's moving average of the speeds: the draws' frame-to-frame jitter out,
+#                           rhythms up to 10 Hz kept (a speed pulses at twice a step's rate: 6 Hz at 180 BPM)
+RHYTHM_STILL_M2PS2 = 1e-6  # a part whose speed varies less than this (mean square, (m/s)^2) has no pulse to match
 SPEED_FLOOR_MPS = 0.05  # added inside the log: a still dancer's second is not infinitely far from 0.01 m/s
 BODY_WEIGHT = 30.0  # per metre of body excess against one unit of squared log speed ratio
 WARMUP_FRAMES = 30  # true frames the rollout's state has seen before it starts, at least
@@ -117,7 +122,8 @@ class FreeRunScore:
     per unit and the training range's minimum; body_lo, body_hi (6,) the training set's range of
     each BODY_MEASURES measure (engine.plausibility.fit_body_range)."""
 
-    def __init__(self, span: np.ndarray, pose_min: np.ndarray, body_lo, body_hi, device=None):
+    def __init__(self, span: np.ndarray, pose_min: np.ndarray, body_lo, body_hi, device=None, rhythm: float = 0.0):
+        self.rhythm = float(rhythm)  # the rhythm term's weight inside the speed term (--free-run-rhythm)
         f = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32, device=device)  # noqa: E731
         self.span, self.pose_min = f(span), f(pose_min)
         self.lo, self.hi = f(body_lo), f(body_hi)
@@ -140,6 +146,32 @@ class FreeRunScore:
         n = v.shape[1] // BLOCK_FRAMES * BLOCK_FRAMES
         v = v[:, :n].unflatten(1, (-1, BLOCK_FRAMES)).mean(2)  # (B, blocks, 23): the joints, the bounce
         return torch.stack([v[..., j].mean(-1) for j in self.parts] + [v[..., :-1].mean(-1), v[..., -1]], dim=-1)
+
+    def frame_speeds(self, p: torch.Tensor) -> torch.Tensor:
+        """p (B, T, 22, 3) metres -> (B, T - RHYTHM_SMOOTH_FRAMES, 4) the speeds of `speeds`' four
+        parts frame by frame, in m/s, each a moving average over RHYTHM_SMOOTH_FRAMES frames."""
+        # sqrt(|d|^2 + eps): a still joint's speed has a gradient (a norm's at 0 is NaN)
+        v = ((p[:, 1:] - p[:, :-1]).square().sum(-1) + 1e-12).sqrt() * FPS  # (B, T - 1, 22)
+        height = p[..., INDEX["root"], 2] - p[..., self.feet, 2].min(-1).values
+        bounce = (height[:, 1:] - height[:, :-1]).abs() * FPS
+        parts = torch.stack([v[..., j].mean(-1) for j in self.parts] + [v.mean(-1), bounce], dim=-1)
+        return parts.unfold(1, RHYTHM_SMOOTH_FRAMES, 1).mean(-1)
+
+    def rhythm_term(self, gen: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+        """gen, true (B, T, 22, 3) metres, the same frames and music -> scalar: 1 - the Pearson r
+        between the free run's part speeds and the dancer's, frame by frame over the scored frames,
+        averaged over rows and the parts whose speed the dancer varies (a still part has no pulse
+        to match). The speed term's per-second means cannot tell a dance on the
+        beat from one at its own rate; the dancers' speeds pulse with the beat (a step, a bounce),
+        so only a free run whose pulses fall where the dancer's do correlates. A correlation, not
+        a difference: it asks for the rhythm and its phase, not a copy of the dancer's amplitude
+        (which a mean-squared error would shrink towards the average of the dances it might be)."""
+        g, t = self.frame_speeds(gen), self.frame_speeds(true)
+        g, t = g - g.mean(1, keepdim=True), t - t.mean(1, keepdim=True)
+        t_power = t.square().sum(1)  # (B, 4)
+        r = (g * t).sum(1) / (g.square().sum(1) * t_power + 1e-18).sqrt()  # + eps inside: no NaN gradient at 0
+        pulsing = (t_power > RHYTHM_STILL_M2PS2 * t.shape[1]).to(r.dtype)
+        return ((1.0 - r) * pulsing).sum() / pulsing.sum().clamp_min(1.0)
 
     def body_excess(self, p: torch.Tensor) -> torch.Tensor:
         """p (..., 22, 3) metres -> (..., 6): how far each body measure is outside [lo, hi] (0 inside)."""
@@ -172,7 +204,10 @@ class FreeRunScore:
             return gen.new_zeros(()), excess.mean()
         true = self.metres(true_from[timed])
         log_ratio = torch.log(self.speeds(gen[timed]) + SPEED_FLOOR_MPS) - torch.log(self.speeds(true) + SPEED_FLOOR_MPS)
-        return (log_ratio ** 2).mean(), excess.mean()
+        speed = (log_ratio ** 2).mean()
+        if self.rhythm > 0:
+            speed = speed + self.rhythm * self.rhythm_term(gen[timed], true)
+        return speed, excess.mean()
 
 
 def free_run_terms(model: MDRNN, x: torch.Tensor, score: FreeRunScore, frames: int, lead: int = 0,

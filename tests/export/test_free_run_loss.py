@@ -295,3 +295,34 @@ def test_the_option_trains_and_rejects_bad_values(tmp_path, capsys):
     assert "--free-run-minutes must be a non-negative number" in capsys.readouterr().err
     assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-hear", "1.5") == 2
     assert "--free-run-hear must be a fraction from 0 to 1" in capsys.readouterr().err
+    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-rhythm", "nan") == 2
+    assert "--free-run-rhythm must be a non-negative weight" in capsys.readouterr().err
+    assert train_run(data, tmp_path / "rhythm", "--epochs", "1", "--seq-len", "80", "--free-run", "5",
+                     "--free-run-frames", "30", "--free-run-lead", "10", "--free-run-rhythm", "0.5") == 0
+    assert "free-run loss: weight 5 (body 30, rhythm 0.5), 30 frames" in capsys.readouterr().out
+    assert torch.load(tmp_path / "rhythm" / "best.pt", weights_only=False)["args"]["free_run_rhythm"] == 0.5
+
+
+def test_the_rhythm_term_asks_for_the_dancers_pulse_and_phase_not_its_amplitude():
+    """--free-run-rhythm: the per-second speeds cannot tell a dance a quarter cycle off the dancer's (its
+    speed peaks where the dancer's dips) from the dancer's own; the rhythm term can, and it ignores a
+    larger or smaller swing in the dancer's phase (the speed term scores that)."""
+    frames = 151  # a free run's 150 scored frames and the start
+    dance = _dance(frames, hz=1.5)
+    off_beat = _dance(frames, hz=1.5, seed=np.pi / 2)  # a quarter cycle late: speed in anti-phase
+    own_rate = _dance(frames, amplitude_m=0.2 * 1.5 / 2.2, hz=2.2)  # its own rate, the same mean speed
+    bigger = _dance(frames, amplitude_m=0.3, hz=1.5)
+    score, lo, hi = _score_for(np.concatenate([dance, off_beat, own_rate, bigger]))
+    true = _units(dance, lo, hi)
+    rhythm = {name: float(score.rhythm_term(score.metres(_units(m, lo, hi)), score.metres(true)))
+              for name, m in (("own", dance), ("off", off_beat), ("rate", own_rate), ("bigger", bigger))}
+    assert rhythm["own"] == pytest.approx(0.0, abs=1e-6) and rhythm["bigger"] == pytest.approx(0.0, abs=1e-4)
+    assert rhythm["off"] > 1.5 and rhythm["rate"] > 0.7
+    plain_off, _ = score(*(lambda u: (u[:, 0], u[:, 1:]))(_units(off_beat, lo, hi)), true)
+    assert float(plain_off) < 0.02  # the speed term alone hardly sees the off-beat dance
+    weighted = FreeRunScore(score.span.numpy(), score.pose_min.numpy(), score.lo.numpy(), score.hi.numpy(), rhythm=0.5)
+    u = _units(off_beat, lo, hi).requires_grad_(True)
+    with_rhythm, _ = weighted(u[:, 0], u[:, 1:], true)
+    assert float(with_rhythm.detach()) == pytest.approx(float(plain_off) + 0.5 * rhythm["off"], rel=1e-5)
+    with_rhythm.backward()
+    assert float(u.grad.abs().sum()) > 0  # a gradient reaches the drawn poses
