@@ -111,7 +111,8 @@ def test_the_shipped_model_free_runs_a_minute_and_keeps_dancing():
     path = ROOT / "models" / "default.onnx"
     eng = Engine(DancerModel(str(path)), MixtureSampler(seed=0))
     song = make_stimulus("house_120", seconds=60, seed=0)
-    poses = eng.run_offline(features.align_to_frames(features.extract(song, SR), 1800)).reshape(-1, 22, 3)
+    heard = features.extract(song, SR, names=eng.model.features)  # the features the shipped model names
+    poses = eng.run_offline(features.align_to_frames(heard, 1800)).reshape(-1, 22, 3)
     speed = np.linalg.norm(np.diff(poses, axis=0), axis=-1).mean() * FPS
     assert eng.stats["resets"] <= 30, eng.stats["resets"]
     assert speed > 0.15, speed  # m/s, mean joint speed (frozen: 0.04)
