@@ -180,8 +180,8 @@ def tempo_settings() -> dict:
                           "follows = within the tolerance of a simple ratio of the beat frequency (tempo / 60)",
             "simple_ratios": list(tf.SIMPLE_RATIOS), "tolerance": tf.FOLLOW_TOLERANCE,
             "follow_window_s": tf.FOLLOW_WINDOW_S, "follow_hop_s": tf.FOLLOW_HOP_S,
-            "tempo": "the stimulus's tempo_bpm (manifest stimuli, else engine.music.STIMULI); changes from its "
-                     "tempo_segments"}
+            "tempo": "the tempo that holds longest in the stimulus's tempo_segments, else its tempo_bpm "
+                     "(manifest stimuli, else engine.music.STIMULI); changes from its tempo_segments"}
 
 
 def write_report(report: dict, out: Path, model, model_path: Path, metrics_path: str | None, real: np.ndarray,
