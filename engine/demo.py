@@ -4,7 +4,7 @@ Music: engine.music's `slow_75` for the first half, then `house_120` (a beat cha
 should follow). Played in real time through the same engine as `dancer run`, OSC frames to
 127.0.0.1:9000 for whatever listens (control on 127.0.0.1:9001 when that port is free). Then
 OUT/trajectories.png (the paper's Figure 3: hand and toe trajectories), OUT/dance.gif,
-OUT/motion.npy (T, 22, 3) float32 metres, OUT/features.npy (T, 3) and OUT/music.wav.
+OUT/motion.npy (T, 22, 3) float32 metres, OUT/features.npy (T, F: the model's features) and OUT/music.wav.
 """
 
 from __future__ import annotations
