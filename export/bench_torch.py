@@ -93,11 +93,10 @@ class TorchStep:
 
 def torch_net(checkpoint: dict | None, model):
     """An MDRNN for the baseline: the checkpoint's, else random weights of the model's shape."""
-    from engine.contract import BEAT_FEATURE_NAMES, FEATURE_NAMES
     from export.onnx.export import build_model, random_checkpoint
-    if checkpoint is None:
-        beat = list(model.features[len(FEATURE_NAMES):]) == list(BEAT_FEATURE_NAMES)
-        checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures, beat=beat)
+    if checkpoint is None:  # the model's own feature list, whatever it holds (the shipped one: 6)
+        checkpoint = random_checkpoint("small", seed=0, hidden=tuple(model.hidden), mixtures=model.mixtures,
+                                       features=list(model.features))
     return build_model(checkpoint)
 
 

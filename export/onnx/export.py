@@ -32,6 +32,7 @@ import os
 import sys
 import tempfile
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -103,9 +104,19 @@ def build_model(checkpoint: dict):
     return model.float().eval()
 
 
+# Plausible raw values of each feature beyond the paper's three, for random models: (the prime's
+# values over t seconds, draws like a training set's); a 2 Hz pulse, as the prime's pulse clarity.
+RANDOM_EXTRA_FEATURES = {
+    "beat_sin": (lambda t: 0.8 * np.sin(4 * np.pi * t), lambda rng, n: rng.uniform(-1, 1, n)),
+    "beat_cos": (lambda t: 0.8 * np.cos(4 * np.pi * t), lambda rng, n: rng.uniform(-1, 1, n)),
+    "onset": (lambda t: 0.01 * (1.1 + np.cos(4 * np.pi * t)), lambda rng, n: rng.lognormal(-4.5, 1, n)),
+    "loudness": (lambda t: 0.5 + 0.2 * np.cos(4 * np.pi * t), lambda rng, n: rng.uniform(0, 1, n)),
+}
+
+
 def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, ...] | None = None,
                       mixtures: int | None = None, residual: bool = False, beat: bool = False,
-                      velocity: bool = False) -> dict:
+                      velocity: bool = False, features: Sequence[str] | None = None) -> dict:
     """A checkpoint dict of the train.py form with random weights, for tests and benchmarks.
 
     residual: the head's mean relative to the input pose (export/model.py). Off by default: with
@@ -113,6 +124,8 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
     is what the engine's tests are calibrated on; the trained small preset is residual.
     beat: a 5-feature model (engine.features.ALL_FEATURE_NAMES: the 3, then beat_sin, beat_cos).
     velocity: the head's mean relative to constant-velocity extrapolation (implies residual).
+    features: the feature names in order instead (the paper's 3 first, then any of
+    engine.features.ALL_FEATURE_NAMES), e.g. a shipped model's, for a baseline of its shape.
 
     pose_min/max: the rest pose +- 0.4 m per coordinate (the root's own span stays tiny, as a
     root-centred dataset gives); feature_norm fitted on plausible raw features; a PRIME_FRAMES prime
@@ -128,7 +141,11 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
         cfg = dataclasses.replace(cfg, hidden=tuple(hidden))
     if mixtures is not None:
         cfg = dataclasses.replace(cfg, mixtures=int(mixtures))
-    names = list(FEATURE_NAMES) + (list(BEAT_FEATURE_NAMES) if beat else [])
+    names = list(features) if features is not None else list(FEATURE_NAMES) + (list(BEAT_FEATURE_NAMES) if beat else [])
+    extra = names[len(FEATURE_NAMES):]
+    if names[:len(FEATURE_NAMES)] != list(FEATURE_NAMES) or any(n not in RANDOM_EXTRA_FEATURES for n in extra):
+        raise ValueError(f"random_checkpoint: features must be {list(FEATURE_NAMES)} then some of "
+                         f"{list(RANDOM_EXTRA_FEATURES)}, got {names}")
     cfg = dataclasses.replace(cfg, n_inputs=POSE_DIM + len(names))
     torch.manual_seed(seed)
     model = MDRNN(cfg)
@@ -148,9 +165,18 @@ def random_checkpoint(preset: str = "small", seed: int = 0, hidden: tuple[int, .
     features = np.stack([np.clip(pulse, 0, 1), 0.02 * (1.2 + np.sin(2 * np.pi * 2.0 * t)),
                          0.005 * (1.1 + np.cos(2 * np.pi * 4.0 * t))], axis=1)
     train_like = np.stack([rng.uniform(0, 1, 5000), rng.lognormal(-4, 1, 5000), rng.lognormal(-5.5, 1, 5000)], 1)
-    if beat:  # a 2 Hz beat, confidence 0.8
-        features = np.concatenate([features, 0.8 * np.stack([np.sin(4 * np.pi * t), np.cos(4 * np.pi * t)], 1)], 1)
-        train_like = np.concatenate([train_like, rng.uniform(-1, 1, (5000, 2))], 1)
+    prime_features = [features]
+    train_columns = [train_like]
+    if extra[:2] == list(BEAT_FEATURE_NAMES):  # a 2 Hz beat, confidence 0.8 (the draws as before: one call)
+        prime_features.append(0.8 * np.stack([np.sin(4 * np.pi * t), np.cos(4 * np.pi * t)], 1))
+        train_columns.append(rng.uniform(-1, 1, (5000, 2)))
+        extra = extra[2:]
+    for name in extra:
+        prime_fn, train_fn = RANDOM_EXTRA_FEATURES[name]
+        prime_features.append(prime_fn(t)[:, None])
+        train_columns.append(train_fn(rng, 5000)[:, None])
+    features = np.concatenate(prime_features, 1)
+    train_like = np.concatenate(train_columns, 1)
     return {
         "config": dataclasses.asdict(cfg),
         "model": model.state_dict(),

@@ -110,3 +110,37 @@ def test_bench_preset_without_torch_is_a_usage_error():
             "sys.exit(main(['bench', '--preset', 'small', '--seconds', '1']))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "needs torch" in out.stderr
+
+
+@pytest.mark.parametrize("names", [
+    ["pulse_clarity", "flux_low", "flux_high", "beat_sin", "beat_cos", "onset"],  # the shipped default's
+    ["pulse_clarity", "flux_low", "flux_high", "beat_sin", "beat_cos", "onset", "loudness"],
+    ["pulse_clarity", "flux_low", "flux_high", "loudness"]])
+def test_the_torch_baseline_takes_the_models_feature_set(tmp_path, names):
+    # dancer bench's PyTorch pass stands in for the model it measures: it must read that model's
+    # frame (66 + F), whatever F (it once built a 3- or 5-feature net and failed on 72 inputs)
+    import numpy as np
+
+    from engine.model import DancerModel
+    from export.bench_torch import torch_baseline
+    from export.onnx.export import export_checkpoint, random_checkpoint
+
+    path = tmp_path / "m.onnx"
+    export_checkpoint(random_checkpoint("small", seed=1, features=names), str(path), parity_steps=5)
+    model = DancerModel(str(path))
+    assert list(model.features) == names
+    base = torch_baseline(model, None, threads=1)
+    frame = model.encode(model.prime_poses[:1], model.prime_features[:1])
+    pi, mu, sigma = base.step(frame.astype(np.float32))
+    assert frame.shape == (1, 66 + len(names))
+    assert pi.shape == (1, model.mixtures) and mu.shape == sigma.shape == (1, model.mixtures, 66)
+    assert np.isfinite(mu).all() and (sigma > 0).all()
+
+
+def test_random_checkpoint_refuses_a_feature_it_cannot_imagine():
+    from export.onnx.export import random_checkpoint
+
+    with pytest.raises(ValueError, match="features must be"):
+        random_checkpoint("small", features=["pulse_clarity", "flux_low", "flux_high", "tempo"])
+    with pytest.raises(ValueError, match="features must be"):
+        random_checkpoint("small", features=["flux_low", "pulse_clarity", "flux_high"])
