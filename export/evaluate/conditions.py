@@ -120,28 +120,11 @@ def condition_stimuli(recordings, unseen_info: list[dict]) -> dict[str, list[str
             "noise": ["noise"] * len(recordings), "silence": ["silence"] * len(recordings)}
 
 
-def main_tempo_bpm(info: dict) -> float | None:
-    """The tempo a whole song is danced against: the one that holds longest in its `tempo_segments`
-    (a constant or jumped-to segment's BPM, a ramp's mean), else its `tempo_bpm`; None without one.
-
-    A song that jumps from 137 to 110 BPM after 25 of its 58 s is mostly a 110 BPM song: its
-    `tempo_bpm` (the first tempo) would call a dance that follows the jump one that does not.
-    """
-    segments = sorted(info.get("tempo_segments") or [], key=lambda s: float(s["start_s"]))
-    beats = info.get("beats") or []
-    ends = [s.get("end_s", nxt["start_s"]) for s, nxt in zip(segments, segments[1:])]
-    if segments:  # the last segment ends where its map says, else at the song's last beat
-        ends.append(segments[-1].get("end_s", beats[-1] if beats else None))
-    if len(segments) > 1 and all(e is not None for e in ends):
-        spans = [float(e) - float(s["start_s"]) for s, e in zip(segments, ends)]
-        longest = segments[int(np.argmax(spans))]
-        return 0.5 * (float(longest["bpm_start"]) + float(longest["bpm_end"]))
-    return info.get("tempo_bpm") or None
-
-
 def beat_periods(dataset, stimuli: dict[str, list[str]]) -> dict[str, list[float | None]]:
     """{condition: the beat period (s) of each recording's stimulus at its main tempo
-    (main_tempo_bpm), None without a tempo}."""
+    (export/evaluate/tempo_following.py's main_tempo_bpm), None without a tempo}."""
+    from export.evaluate.tempo_following import main_tempo_bpm
+
     return {c: [60.0 / t if (t := main_tempo_bpm(stimulus_info(dataset, name))) else None for name in names]
             for c, names in stimuli.items()}
 

@@ -142,6 +142,25 @@ def follow_time_s(motion: np.ndarray, change_s: float, new_tempo_bpm: float, unt
     return float(centres[first_good] - change_s)
 
 
+def main_tempo_bpm(info: dict) -> float | None:
+    """The tempo a whole song is danced against: the one that holds longest in its `tempo_segments`
+    (a constant or jumped-to segment's BPM, a ramp's mean), else its `tempo_bpm`; None without one.
+
+    A song that jumps from 137 to 110 BPM after 25 of its 58 s is mostly a 110 BPM song: its
+    `tempo_bpm` (the first tempo) would call a dance that follows the jump one that does not.
+    """
+    segments = sorted(info.get("tempo_segments") or [], key=lambda s: float(s["start_s"]))
+    beats = info.get("beats") or []
+    ends = [s.get("end_s", nxt["start_s"]) for s, nxt in zip(segments, segments[1:])]
+    if segments:  # the last segment ends where its map says, else at the song's last beat
+        ends.append(segments[-1].get("end_s", beats[-1] if beats else None))
+    if len(segments) > 1 and all(e is not None for e in ends):
+        spans = [float(e) - float(s["start_s"]) for s, e in zip(segments, ends)]
+        longest = segments[int(np.argmax(spans))]
+        return 0.5 * (float(longest["bpm_start"]) + float(longest["bpm_end"]))
+    return info.get("tempo_bpm") or None
+
+
 def tempo_changes(segments: list[dict] | None) -> list[tuple[float, float, float | None]]:
     """A stimulus's tempo map -> [(change_s, new_tempo_bpm, next_change_s or None)] for each jump.
     segments: [{start_s, bpm_start, bpm_end, ...}] in time order (the corpus's `tempo_segments`,

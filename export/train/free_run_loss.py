@@ -135,27 +135,28 @@ class FreeRunScore:
         """(..., 66) units -> (..., 22, 3) metres."""
         return (units * self.span + self.pose_min).unflatten(-1, JOINT_SHAPE)
 
-    def speeds(self, p: torch.Tensor) -> torch.Tensor:
-        """p (B, T, 22, 3) metres -> (B, T // BLOCK_FRAMES, 4) mean speed m/s per second of the
-        hands, the feet, every joint, and the bounce (the root's height over the lower foot,
-        export.measures.root_bounce): the bounce is a music coupling of its own (flux_low), small
-        beside the joints' speeds, so it is kept apart rather than lost in "every joint"."""
-        v = (p[:, 1:] - p[:, :-1]).norm(dim=-1) * FPS  # (B, T - 1, 22)
+    def part_speeds(self, p: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
+        """p (B, T, 22, 3) metres -> (B, T - 1, 4) speed m/s frame by frame of the hands, the feet,
+        every joint, and the bounce (the root's height over the lower foot, export.measures.root_bounce):
+        the bounce is a music coupling of its own (flux_low), small beside the joints' speeds, so it is
+        kept apart rather than lost in "every joint". eps > 0: sqrt(|d|^2 + eps), so a still joint's
+        speed has a gradient (a norm's at 0 is NaN in a correlation's denominator)."""
+        d = p[:, 1:] - p[:, :-1]
+        v = ((d.square().sum(-1) + eps).sqrt() if eps else d.norm(dim=-1)) * FPS  # (B, T - 1, 22)
         height = p[..., INDEX["root"], 2] - p[..., self.feet, 2].min(-1).values  # (B, T)
-        v = torch.cat([v, ((height[:, 1:] - height[:, :-1]).abs() * FPS).unsqueeze(-1)], dim=-1)
+        bounce = (height[:, 1:] - height[:, :-1]).abs() * FPS
+        return torch.stack([v[..., j].mean(-1) for j in self.parts] + [v.mean(-1), bounce], dim=-1)
+
+    def speeds(self, p: torch.Tensor) -> torch.Tensor:
+        """p (B, T, 22, 3) metres -> (B, T // BLOCK_FRAMES, 4) part_speeds' mean per second."""
+        v = self.part_speeds(p)
         n = v.shape[1] // BLOCK_FRAMES * BLOCK_FRAMES
-        v = v[:, :n].unflatten(1, (-1, BLOCK_FRAMES)).mean(2)  # (B, blocks, 23): the joints, the bounce
-        return torch.stack([v[..., j].mean(-1) for j in self.parts] + [v[..., :-1].mean(-1), v[..., -1]], dim=-1)
+        return v[:, :n].unflatten(1, (-1, BLOCK_FRAMES)).mean(2)
 
     def frame_speeds(self, p: torch.Tensor) -> torch.Tensor:
-        """p (B, T, 22, 3) metres -> (B, T - RHYTHM_SMOOTH_FRAMES, 4) the speeds of `speeds`' four
-        parts frame by frame, in m/s, each a moving average over RHYTHM_SMOOTH_FRAMES frames."""
-        # sqrt(|d|^2 + eps): a still joint's speed has a gradient (a norm's at 0 is NaN)
-        v = ((p[:, 1:] - p[:, :-1]).square().sum(-1) + 1e-12).sqrt() * FPS  # (B, T - 1, 22)
-        height = p[..., INDEX["root"], 2] - p[..., self.feet, 2].min(-1).values
-        bounce = (height[:, 1:] - height[:, :-1]).abs() * FPS
-        parts = torch.stack([v[..., j].mean(-1) for j in self.parts] + [v.mean(-1), bounce], dim=-1)
-        return parts.unfold(1, RHYTHM_SMOOTH_FRAMES, 1).mean(-1)
+        """p (B, T, 22, 3) metres -> (B, T - RHYTHM_SMOOTH_FRAMES, 4) part_speeds frame by frame, each
+        a moving average over RHYTHM_SMOOTH_FRAMES frames (still joints differentiable)."""
+        return self.part_speeds(p, eps=1e-12).unfold(1, RHYTHM_SMOOTH_FRAMES, 1).mean(-1)
 
     def rhythm_term(self, gen: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
         """gen, true (B, T, 22, 3) metres, the same frames and music -> scalar: 1 - the Pearson r

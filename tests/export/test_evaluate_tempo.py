@@ -94,25 +94,23 @@ def test_the_headline_and_report_md_show_tempo_following(report):
 
 
 def test_a_song_with_a_tempo_jump_is_danced_against_the_tempo_that_holds_longest():
-    from export.evaluate.conditions import main_tempo_bpm
-
     jump = {"tempo_bpm": 137.0, "tempo_segments": [
         {"kind": "constant", "start_s": 0.4, "end_s": 24.9, "bpm_start": 137.0, "bpm_end": 137.0},
         {"kind": "jump", "start_s": 24.9, "end_s": 57.8, "bpm_start": 109.6, "bpm_end": 109.6}]}
-    assert main_tempo_bpm(jump) == pytest.approx(109.6)
+    assert tf.main_tempo_bpm(jump) == pytest.approx(109.6)
     ramp = {"tempo_bpm": 166.0, "tempo_segments": [
         {"kind": "constant", "start_s": 0.4, "end_s": 43.7, "bpm_start": 166.0, "bpm_end": 166.0},
         {"kind": "ritardando", "start_s": 43.7, "end_s": 57.8, "bpm_start": 166.0, "bpm_end": 141.0}]}
-    assert main_tempo_bpm(ramp) == pytest.approx(166.0)
+    assert tf.main_tempo_bpm(ramp) == pytest.approx(166.0)
     long_ramp = {"tempo_bpm": 100.0, "tempo_segments": [
         {"kind": "constant", "start_s": 0.0, "end_s": 10.0, "bpm_start": 100.0, "bpm_end": 100.0},
         {"kind": "accelerando", "start_s": 10.0, "end_s": 60.0, "bpm_start": 100.0, "bpm_end": 120.0}]}
-    assert main_tempo_bpm(long_ramp) == pytest.approx(110.0)
+    assert tf.main_tempo_bpm(long_ramp) == pytest.approx(110.0)
     open_ended = {"tempo_bpm": 90.0, "beats": [0.5, 59.0], "tempo_segments": [  # no end_s: the next start, the last beat
         {"start_s": 0.5, "bpm_start": 90.0, "bpm_end": 90.0}, {"start_s": 20.0, "bpm_start": 120.0, "bpm_end": 120.0}]}
-    assert main_tempo_bpm(open_ended) == pytest.approx(120.0)
-    assert main_tempo_bpm({"tempo_bpm": 120.0}) == 120.0
-    assert main_tempo_bpm({}) is None
+    assert tf.main_tempo_bpm(open_ended) == pytest.approx(120.0)
+    assert tf.main_tempo_bpm({"tempo_bpm": 120.0}) == 120.0
+    assert tf.main_tempo_bpm({}) is None
 
 
 def test_a_report_from_before_the_tempo_measures_still_renders():
