@@ -51,7 +51,8 @@ recurrent state. With --free-run-minutes M (default 10) the free runs carry on a
 of a batch's worth of dancers through a training recording, for up to M minutes of its own dancing;
 with 0 each starts from a true moment of its window. --free-run-hear P (default 0.375) sends that
 fraction of the restarted dancers on to another training song, silence or white noise (only
-their body and place are scored where no dancer danced to what they hear). Only in one process
+their body and place are scored where no dancer danced to what they hear; --free-run-still S also
+keeps their speed at S times the dancer's or more, so silence is not danced standing still). Only in one process
 (not under torchrun). Fine-tuning the previous default with it made the shipped model's bare
 10-minute runs stable (models/default.md, "A bare model that keeps dancing").
 
@@ -196,6 +197,10 @@ def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the free-run loss's rhythm term: R times one minus the correlation of the free run's "
                              "part speeds with the dancer's, frame by frame, so the dance's pulses must fall where "
                              "the dancer's do, on the beat (default 0: off; the free-run stages keep it)")
+    parser.add_argument("--free-run-still", type=float, default=0.0, metavar="S",
+                        help="a pool dancer that hears silence or noise keeps each second's mean joint speed at "
+                             "least S times the dancer's own over those frames (a hinge: nothing above it; "
+                             "default 0: off, those dancers are scored on their body alone)")
     parser.add_argument("--free-run-frames", type=int, default=150, metavar="N",
                         help="scored length of that free run in frames (default 150, 5 s)")
     parser.add_argument("--free-run-lead", type=int, default=60, metavar="N",
@@ -239,6 +244,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--free-run-body must be a non-negative weight")
     if not (args.free_run_rhythm >= 0 and math.isfinite(args.free_run_rhythm)):
         raise UsageError("--free-run-rhythm must be a non-negative weight")
+    if not 0 <= args.free_run_still < 1:
+        raise UsageError("--free-run-still must be a fraction from 0 up to 1")
     if not (args.free_run_minutes >= 0 and math.isfinite(args.free_run_minutes)):
         raise UsageError("--free-run-minutes must be a non-negative number")
     if args.free_run_stages is not None and not 0 <= args.free_run_stages <= len(STAGES):

@@ -29,7 +29,10 @@ same frames and music: a free run may dance differently from the recording but n
 calmer. With `--free-run-rhythm R` it also asks for the dancer's rhythm: R times one minus the
 correlation of the two runs' part speeds frame by frame (`FreeRunScore.rhythm_term`), which only a
 dance whose pulses fall on the dancer's, and so on the beat, lowers. Pool dancers that hear silence or noise (`--free-run-hear`) have no dancer to match and
-are scored on the body term alone. The body term is the distance
+are scored on the body term alone; with `--free-run-still S` also on a floor: each second's mean
+joint speed at least S times the speed the same dancer had over those frames to its own music (a
+hinge on the log ratio, nothing above it), because nothing else in the loss tells stillness from
+calm, and `dancer evaluate` calls a window under 0.1x the dancers' speed frozen. The body term is the distance
 in metres (uprightness in cos) by which each measure of engine.plausibility leaves the training
 set's [lo, hi], plus by how far each coordinate leaves the training range (the engine's two
 bad-output rules, without their margins), summed per frame and averaged.
@@ -122,8 +125,10 @@ class FreeRunScore:
     per unit and the training range's minimum; body_lo, body_hi (6,) the training set's range of
     each BODY_MEASURES measure (engine.plausibility.fit_body_range)."""
 
-    def __init__(self, span: np.ndarray, pose_min: np.ndarray, body_lo, body_hi, device=None, rhythm: float = 0.0):
+    def __init__(self, span: np.ndarray, pose_min: np.ndarray, body_lo, body_hi, device=None, rhythm: float = 0.0,
+                 still: float = 0.0):
         self.rhythm = float(rhythm)  # the rhythm term's weight inside the speed term (--free-run-rhythm)
+        self.still = float(still)  # untimed rows' speed floor, a fraction of the dancer's own (--free-run-still)
         f = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32, device=device)  # noqa: E731
         self.span, self.pose_min = f(span), f(pose_min)
         self.lo, self.hi = f(body_lo), f(body_hi)
@@ -174,6 +179,15 @@ class FreeRunScore:
         pulsing = (t_power > RHYTHM_STILL_M2PS2 * t.shape[1]).to(r.dtype)
         return ((1.0 - r) * pulsing).sum() / pulsing.sum().clamp_min(1.0)
 
+    def still_term(self, gen: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+        """gen, true (B, T, 22, 3) metres, the free run on silence or noise and the dancer's own
+        motion over the same frames (danced to its music) -> scalar: the mean over rows and seconds
+        of relu(log(still x the dancer's mean joint speed) - log(the free run's in that second))^2,
+        SPEED_FLOOR_MPS inside both logs as in the speed term. 0 for any second at or above the floor."""
+        floor = self.still * self.part_speeds(true)[..., 2].mean(1, keepdim=True)  # (B, 1) m/s
+        got = self.speeds(gen)[..., 2]  # (B, seconds) m/s, every joint
+        return torch.relu(torch.log(floor + SPEED_FLOOR_MPS) - torch.log(got + SPEED_FLOOR_MPS)).square().mean()
+
     def body_excess(self, p: torch.Tensor) -> torch.Tensor:
         """p (..., 22, 3) metres -> (..., 6): how far each body measure is outside [lo, hi] (0 inside)."""
         root = p[..., INDEX["root"], :]
@@ -201,14 +215,16 @@ class FreeRunScore:
         excess = self.body_excess(gen[:, 1:]).sum(-1) + self.range_excess(gen[:, 1:]).sum(-1)
         if timed is None:
             timed = torch.ones(gen.shape[0], dtype=torch.bool, device=gen.device)
+        still = (self.still_term(gen[~timed], self.metres(true_from[~timed])) if self.still > 0 and not bool(timed.all())
+                 else gen.new_zeros(()))
         if not bool(timed.any()):
-            return gen.new_zeros(()), excess.mean()
+            return still, excess.mean()
         true = self.metres(true_from[timed])
         log_ratio = torch.log(self.speeds(gen[timed]) + SPEED_FLOOR_MPS) - torch.log(self.speeds(true) + SPEED_FLOOR_MPS)
         speed = (log_ratio ** 2).mean()
         if self.rhythm > 0:
             speed = speed + self.rhythm * self.rhythm_term(gen[timed], true)
-        return speed, excess.mean()
+        return speed + still, excess.mean()
 
 
 def free_run_terms(model: MDRNN, x: torch.Tensor, score: FreeRunScore, frames: int, lead: int = 0,

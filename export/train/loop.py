@@ -469,9 +469,10 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     score = pool = None
     if args.free_run > 0:  # body_range: the run's facts' (run_facts), the training split's
         score = FreeRunScore(span, windows.norms.pose_min, body_range["lo"], body_range["hi"], device,
-                             getattr(args, "free_run_rhythm", 0.0))
+                             getattr(args, "free_run_rhythm", 0.0), getattr(args, "free_run_still", 0.0))
         minutes = args.free_run_minutes
-        log(f"free-run loss: weight {args.free_run:g} (body {args.free_run_body:g}" + (f", rhythm {score.rhythm:g}" if score.rhythm else "") + f"), {args.free_run_frames} frames scored after {args.free_run_lead} "
+        log(f"free-run loss: weight {args.free_run:g} (body {args.free_run_body:g}" + (f", rhythm {score.rhythm:g}" if score.rhythm else "")
+            + (f", silence and noise kept at >= {score.still:g}x the dancer's speed" if score.still else "") + f"), {args.free_run_frames} frames scored after {args.free_run_lead} "
             "unscored, " + _free_run_source(minutes, args.free_run_lead + args.free_run_frames, args.free_run_hear))
         if minutes > 0:
             # the sounds cost a feature extraction at start-up: only for a pool that will hear them

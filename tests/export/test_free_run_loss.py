@@ -183,6 +183,26 @@ def test_only_rows_danced_to_what_they_heard_have_a_speed_to_keep():
     assert float(none) == 0.0
 
 
+def test_with_a_still_floor_silence_must_keep_moving_and_nothing_above_the_floor_counts():
+    dance = _dance()
+    lo, hi = dance.min(0) - 1.0, dance.max(0) + 1.0
+    body = fit_body_range(dance)
+    score = FreeRunScore(normalise.pose_span(lo, hi), lo, body["lo"], body["hi"], still=0.25)
+    true = _units(dance, lo, hi).repeat(3, 1, 1)
+    runs = true.clone()
+    runs[1] = _units(np.repeat(dance[:1], len(dance), axis=0), lo, hi)[0]  # row 1 stands still
+    runs[2] = _units(_dance(amplitude_m=0.1), lo, hi)[0]  # row 2 at half the dancer's speed: above 0.25x
+    untimed = torch.tensor([False, False, False])
+    still, _ = score(runs[:, 0], runs[:, 1:], true, untimed)
+    moving, _ = score(runs[[0, 2], 0], runs[[0, 2], 1:], true[[0, 2]], untimed[:2])
+    assert float(still) > 0.01 and float(moving) == 0.0
+    # timed rows keep their own speed term; the floor is for silence and noise only
+    timed_still, _ = score(runs[1:2, 0], runs[1:2, 1:], true[1:2], torch.tensor([True]))
+    assert float(timed_still) == pytest.approx(float(_score_for(dance)[0](runs[1:2, 0], runs[1:2, 1:], true[1:2])[0]))
+    off, _ = _score_for(dance)[0](runs[:, 0], runs[:, 1:], true, untimed)
+    assert float(off) == 0.0
+
+
 def _two_recordings(frames: int = 200):
     """Two recordings told apart by their poses (the second 0.3 m to the side) and their features
     (0 and 1), normalised on both: -> (frames list, lo, hi)."""
@@ -301,6 +321,11 @@ def test_the_option_trains_and_rejects_bad_values(tmp_path, capsys):
                      "--free-run-frames", "30", "--free-run-lead", "10", "--free-run-rhythm", "0.5") == 0
     assert "free-run loss: weight 5 (body 30, rhythm 0.5), 30 frames" in capsys.readouterr().out
     assert torch.load(tmp_path / "rhythm" / "best.pt", weights_only=False)["args"]["free_run_rhythm"] == 0.5
+    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-still", "1") == 2
+    assert "--free-run-still must be a fraction from 0 up to 1" in capsys.readouterr().err
+    assert train_run(data, tmp_path / "still", "--epochs", "1", "--seq-len", "80", "--free-run", "5",
+                     "--free-run-frames", "30", "--free-run-lead", "10", "--free-run-still", "0.25") == 0
+    assert "silence and noise kept at >= 0.25x the dancer's speed" in capsys.readouterr().out
 
 
 def test_the_rhythm_term_asks_for_the_dancers_pulse_and_phase_not_its_amplitude():

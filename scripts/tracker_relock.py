@@ -1,0 +1,85 @@
+"""How soon after a tempo change does the beat tracker hear the new beat? The floor under any
+model's follow time: a model hears the beat only through beat_sin / beat_cos, so its dance cannot
+move to the new tempo before the tracker's phase does.
+
+For each song of a synth-v2 dataset whose tempo changes (its manifest's tempo_segments), the
+tracker runs on the song's audio as the engine runs it (engine.features.extract), and its phase
+(atan2(beat_sin, beat_cos)) is compared with the true phase between the song's MIDI beats. The
+re-lock time is the first instant after the change from which every LOCK_WINDOW_S window, up to
+END_MARGIN_S before the song's end, has a mean phase error under LOCK_RAD.
+
+    .venv/bin/python scripts/tracker_relock.py data/synth2
+
+Prints one markdown table: a row per song with a tempo change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from engine.audio_io import load_audio  # noqa: E402
+from engine.contract import FPS  # noqa: E402
+from engine.features import extract  # noqa: E402
+
+LOCK_RAD = 0.5  # radians of mean phase error (a twelfth of a beat) that still count as locked
+LOCK_WINDOW_S = 1.0  # seconds per window of the phase error's circular mean
+END_MARGIN_S = 2.0  # seconds before the last segment's end that the lock must hold up to
+
+
+def phase_error(beat_sin: np.ndarray, beat_cos: np.ndarray, beats_s: np.ndarray) -> np.ndarray:
+    """(J,) each, the tracker's outputs at t = (j + 1) / FPS, and the true beat times (n,) s ->
+    (J,) radians in (-pi, pi]: the tracker's phase minus the true phase between beats."""
+    t = (np.arange(len(beat_sin)) + 1) / FPS
+    k = np.clip(np.searchsorted(beats_s, t) - 1, 0, len(beats_s) - 2)
+    true = 2 * np.pi * (t - beats_s[k]) / (beats_s[k + 1] - beats_s[k])
+    return np.angle(np.exp(1j * (np.arctan2(beat_sin, beat_cos) - true)))
+
+
+def relock_s(error: np.ndarray, change_s: float, end_s: float) -> float | None:
+    """error (J,) radians at t = (j + 1) / FPS -> seconds from change_s until the lock holds to
+    end_s - END_MARGIN_S (None if it never does)."""
+    t = (np.arange(len(error)) + 1) / FPS
+    unit = np.exp(1j * error)
+    locked = np.array([abs(np.angle(unit[(t >= s) & (t < s + LOCK_WINDOW_S)].mean())) < LOCK_RAD
+                       if np.any((t >= s) & (t < s + LOCK_WINDOW_S)) else False for s in t])
+    last = int(np.searchsorted(t, end_s - END_MARGIN_S))
+    for i in np.nonzero(t >= change_s)[0]:
+        if i >= last:
+            return None
+        if locked[i:last].all():
+            return float(t[i] - change_s)
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("data", type=Path, help="a synth-v2 dataset folder (dancer synth-data)")
+    args = parser.parse_args(argv)
+    manifest = json.loads((args.data / "manifest.json").read_text())
+    print("| song | change | from -> to BPM | at (s) | tracker locked after (s) |")
+    print("|---|---|---|---|---|")
+    for name, info in manifest["stimuli"].items():
+        segments = info.get("tempo_segments") or []
+        if len(segments) < 2 or not info.get("beats"):
+            continue
+        audio, rate = load_audio(args.data / info["audio"])
+        x = extract(audio, rate, beat=True)
+        error = phase_error(x[:, 3], x[:, 4], np.asarray(info["beats"], float))
+        last = segments[-1]
+        for before, seg in zip(segments, segments[1:]):
+            end = segments[segments.index(seg) + 1]["start_s"] if seg is not last else seg["end_s"]
+            lag = relock_s(error, seg["start_s"], end)
+            print(f"| {name} | {seg['kind']} | {before['bpm_end']:.0f} -> {seg['bpm_end']:.0f} | {seg['start_s']:.1f} | "
+                  + ("never" if lag is None else f"{lag:.1f}") + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
