@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from engine.audio_io import load_audio  # noqa: E402
 from engine.contract import FPS  # noqa: E402
 from engine.features import extract  # noqa: E402
+from export.data.synth_v2 import beat_index  # noqa: E402
 
 LOCK_RAD = 0.5  # radians of mean phase error (a twelfth of a beat) that still count as locked
 LOCK_WINDOW_S = 1.0  # seconds per window of the phase error's circular mean
@@ -36,9 +37,7 @@ END_MARGIN_S = 2.0  # seconds before the last segment's end that the lock must h
 def phase_error(beat_sin: np.ndarray, beat_cos: np.ndarray, beats_s: np.ndarray) -> np.ndarray:
     """(J,) each, the tracker's outputs at t = (j + 1) / FPS, and the true beat times (n,) s ->
     (J,) radians in (-pi, pi]: the tracker's phase minus the true phase between beats."""
-    t = (np.arange(len(beat_sin)) + 1) / FPS
-    k = np.clip(np.searchsorted(beats_s, t) - 1, 0, len(beats_s) - 2)
-    true = 2 * np.pi * (t - beats_s[k]) / (beats_s[k + 1] - beats_s[k])
+    true = 2 * np.pi * beat_index(beats_s, (np.arange(len(beat_sin)) + 1) / FPS)
     return np.angle(np.exp(1j * (np.arctan2(beat_sin, beat_cos) - true)))
 
 
@@ -46,9 +45,11 @@ def relock_s(error: np.ndarray, change_s: float, end_s: float) -> float | None:
     """error (J,) radians at t = (j + 1) / FPS -> seconds from change_s until the lock holds to
     end_s - END_MARGIN_S (None if it never does)."""
     t = (np.arange(len(error)) + 1) / FPS
-    unit = np.exp(1j * error)
-    locked = np.array([abs(np.angle(unit[(t >= s) & (t < s + LOCK_WINDOW_S)].mean())) < LOCK_RAD
-                       if np.any((t >= s) & (t < s + LOCK_WINDOW_S)) else False for s in t])
+    width = int(round(LOCK_WINDOW_S * FPS))  # frames per window, fewer at the end
+    sums = np.concatenate([[0], np.cumsum(np.exp(1j * error))])
+    starts = np.arange(len(error))
+    stops = np.minimum(starts + width, len(error))
+    locked = np.abs(np.angle((sums[stops] - sums[starts]) / (stops - starts))) < LOCK_RAD
     last = int(np.searchsorted(t, end_s - END_MARGIN_S))
     for i in np.nonzero(t >= change_s)[0]:
         if i >= last:
@@ -72,9 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         audio, rate = load_audio(args.data / info["audio"])
         x = extract(audio, rate, beat=True)
         error = phase_error(x[:, 3], x[:, 4], np.asarray(info["beats"], float))
-        last = segments[-1]
-        for before, seg in zip(segments, segments[1:]):
-            end = segments[segments.index(seg) + 1]["start_s"] if seg is not last else seg["end_s"]
+        for k in range(1, len(segments)):
+            before, seg = segments[k - 1], segments[k]
+            end = segments[k + 1]["start_s"] if k + 1 < len(segments) else seg["end_s"]
             lag = relock_s(error, seg["start_s"], end)
             print(f"| {name} | {seg['kind']} | {before['bpm_end']:.0f} -> {seg['bpm_end']:.0f} | {seg['start_s']:.1f} | "
                   + ("never" if lag is None else f"{lag:.1f}") + " |")

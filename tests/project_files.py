@@ -25,6 +25,16 @@ def project_files() -> list[Path]:
     return [ROOT / n for n in names if (ROOT / n).is_file()]
 
 
+def load_script(name: str):
+    """scripts/NAME.py imported as a module (the scripts are not a package), for their tests."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def text_files() -> dict[Path, str]:
     texts = {}
     for path in project_files():

@@ -60,6 +60,7 @@ HEAR_OTHER = 0.375  # --free-run-hear's default: of 8 pool dancers, about one ea
 NOISE_SECONDS = 60.0  # the pool's white noise, looped
 TRAIN_NOISE_SEED = 1  # engine.music.make_stimulus's seed; dancer evaluate's noise condition uses 0
 _PARTS = {"hands": ("l_hand", "r_hand"), "feet": ("l_ankle", "r_ankle")}
+EVERY_JOINT = len(_PARTS)  # part_speeds' column of every joint's mean speed (after the _PARTS, before the bounce)
 
 
 def lock_to_bones(noisy: torch.Tensor, clean: torch.Tensor, span: torch.Tensor, pose_min: torch.Tensor) -> torch.Tensor:
@@ -184,8 +185,8 @@ class FreeRunScore:
         motion over the same frames (danced to its music) -> scalar: the mean over rows and seconds
         of relu(log(still x the dancer's mean joint speed) - log(the free run's in that second))^2,
         SPEED_FLOOR_MPS inside both logs as in the speed term. 0 for any second at or above the floor."""
-        floor = self.still * self.part_speeds(true)[..., 2].mean(1, keepdim=True)  # (B, 1) m/s
-        got = self.speeds(gen)[..., 2]  # (B, seconds) m/s, every joint
+        floor = self.still * self.part_speeds(true)[..., EVERY_JOINT].mean(1, keepdim=True)  # (B, 1) m/s
+        got = self.speeds(gen)[..., EVERY_JOINT]  # (B, seconds) m/s
         return torch.relu(torch.log(floor + SPEED_FLOOR_MPS) - torch.log(got + SPEED_FLOOR_MPS)).square().mean()
 
     def body_excess(self, p: torch.Tensor) -> torch.Tensor:
@@ -210,7 +211,8 @@ class FreeRunScore:
         mean squared log ratio of the per-second part speeds, and per frame the mean summed excess
         of the body measures and of the coordinates over their training ranges. timed (B,) bool:
         the rows whose true poses were danced to what the free run heard (default all); only they
-        have a speed to keep (silence and noise have no recorded dance), every row has a body."""
+        have a speed to keep (silence and noise have no recorded dance), every row has a body; with
+        `still` > 0 the other rows' still_term is added to the speed term."""
         gen = self.metres(torch.cat([anchor.unsqueeze(1), drawn], dim=1))
         excess = self.body_excess(gen[:, 1:]).sum(-1) + self.range_excess(gen[:, 1:]).sum(-1)
         if timed is None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -11,14 +10,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from export.train.metrics import METRIC_FIELDS, write_metrics  # noqa: E402
-
-
-def _script():
-    path = Path(__file__).resolve().parents[2] / "scripts" / "chain_curve.py"
-    spec = importlib.util.spec_from_file_location("chain_curve", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from project_files import load_script  # noqa: E402
 
 
 def _run(folder: Path, nlls: list[float]) -> Path:
@@ -30,7 +22,7 @@ def _run(folder: Path, nlls: list[float]) -> Path:
 
 
 def test_each_run_is_a_stage_and_the_epochs_run_on_along_the_chain(tmp_path):
-    chain = _script()
+    chain = load_script("chain_curve")
     first, second = _run(tmp_path / "a", [-10.0, -20.0, -25.0]), _run(tmp_path / "b", [-24.0, -26.0])
     out_csv, out_png = tmp_path / "chain.csv", tmp_path / "chain.png"
     assert chain.main([str(first), str(second), "--csv", str(out_csv), "--png", str(out_png)]) == 0

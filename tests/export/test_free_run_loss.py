@@ -32,10 +32,10 @@ def _dance(seconds_frames: int = T, amplitude_m: float = 0.2, hz: float = 1.0, s
     return pose
 
 
-def _score_for(motion_m: np.ndarray) -> tuple[FreeRunScore, np.ndarray, np.ndarray]:
+def _score_for(motion_m: np.ndarray, **options) -> tuple[FreeRunScore, np.ndarray, np.ndarray]:
     lo, hi = motion_m.min(0) - 1.0, motion_m.max(0) + 1.0  # wide: a fold stays inside the coordinate range
     body = fit_body_range(motion_m)
-    return FreeRunScore(normalise.pose_span(lo, hi), lo, body["lo"], body["hi"]), lo, hi
+    return FreeRunScore(normalise.pose_span(lo, hi), lo, body["lo"], body["hi"], **options), lo, hi
 
 
 def _units(motion_m, lo, hi) -> torch.Tensor:
@@ -185,9 +185,7 @@ def test_only_rows_danced_to_what_they_heard_have_a_speed_to_keep():
 
 def test_with_a_still_floor_silence_must_keep_moving_and_nothing_above_the_floor_counts():
     dance = _dance()
-    lo, hi = dance.min(0) - 1.0, dance.max(0) + 1.0
-    body = fit_body_range(dance)
-    score = FreeRunScore(normalise.pose_span(lo, hi), lo, body["lo"], body["hi"], still=0.25)
+    score, lo, hi = _score_for(dance, still=0.25)
     true = _units(dance, lo, hi).repeat(3, 1, 1)
     runs = true.clone()
     runs[1] = _units(np.repeat(dance[:1], len(dance), axis=0), lo, hi)[0]  # row 1 stands still

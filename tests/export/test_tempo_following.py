@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from engine.contract import FPS
+from export.data.synth_v2 import beat_index
 from export.evaluate import tempo_following as tf
+from project_files import load_script
 
 SWING_JOINTS = (3, 4, 5, 7, 8, 9, 13, 14, 18, 19)  # elbows, wrists, hands, knees, ankles
 SWING_AMPLITUDE_M = 0.15
@@ -101,28 +103,16 @@ def test_changes_come_from_the_tempo_map_and_are_measured_inside_the_motion():
     assert later["tempo_changes"] is None and later["tempo_follow_time_s"] is None
 
 
-def _relock_script():
-    import importlib.util
-    from pathlib import Path
-    path = Path(__file__).resolve().parents[2] / "scripts" / "tracker_relock.py"
-    spec = importlib.util.spec_from_file_location("tracker_relock", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_tracker_relock_floor_reads_when_a_tracker_takes_up_the_new_beat():
     """scripts/tracker_relock.py: a tracker that keeps the old tempo for 2.5 s after a jump from 100 to
     130 BPM, then the new beat, re-locks 2.5 s after the change; one that never takes it up, never."""
-    relock = _relock_script()
+    relock = load_script("tracker_relock")
     change_s, end_s, lag_s = 20.0, 40.0, 2.5
     beats = np.concatenate([np.arange(0.5, change_s, 0.6), change_s + np.arange(0, end_s - change_s + 1, 60 / 130)])
     t = (np.arange(int(end_s * FPS)) + 1) / FPS
 
     def tracker(until_s):  # the old 100 BPM phase up to until_s, the true phase after it
-        k = np.clip(np.searchsorted(beats, t) - 1, 0, len(beats) - 2)
-        true = 2 * np.pi * (t - beats[k]) / (beats[k + 1] - beats[k])
-        phase = np.where(t < until_s, 2 * np.pi * (t - 0.5) / 0.6, true)
+        phase = np.where(t < until_s, 2 * np.pi * (t - 0.5) / 0.6, 2 * np.pi * beat_index(beats, t))
         return np.sin(phase), np.cos(phase)
 
     error = relock.phase_error(*tracker(change_s + lag_s), beats)
