@@ -4,6 +4,10 @@ every run's metrics.csv in order, each run a stage of its own, epochs numbered a
     .venv/bin/python scripts/chain_curve.py runs/a/metrics.csv runs/b/metrics.csv ... \\
         --csv models/NAME.metrics.csv --png models/NAME-learning-curve.png --title "NAME: a | b"
 
+A chain written by this script can be the first input: its stages are kept, and the runs after it
+go on from its last (a shipped model's metrics.csv, models/NAME.metrics.csv, then a pass trained on
+from it).
+
 Writes the chain's rows (the columns of export/train/metrics.py and `stage`, 1 for the first run)
 and a picture: validation NLL with and without the music on the left, the bare model's free-run
 checks on the right, a grey line where a stage begins.
@@ -27,11 +31,13 @@ def chain_rows(paths: list[Path]) -> list[dict]:
     """Each metrics.csv's rows in order -> the chain's rows, floats (None for an empty cell), with
     `epoch` renumbered 1, 2, ... along the chain and `stage` the run's place in it (1, 2, ...)."""
     rows: list[dict] = []
-    for stage, path in enumerate(paths, start=1):
+    for path in paths:
+        before = rows[-1]["stage"] if rows else 0
         with path.open(newline="") as f:
             for row in csv.DictReader(f):
                 out = {k: (float(row[k]) if row.get(k) not in (None, "") else None) for k in METRIC_FIELDS}
-                out.update(epoch=len(rows) + 1, stage=stage)
+                # a chain's own csv keeps its stages; a run's metrics.csv is one stage
+                out.update(epoch=len(rows) + 1, stage=before + int(float(row.get("stage") or 1)))
                 rows.append(out)
     if not rows:
         raise SystemExit("chain_curve: no epochs in " + ", ".join(map(str, paths)))

@@ -10,7 +10,11 @@ END_MARGIN_S before the song's end, has a mean phase error under LOCK_RAD.
 
     .venv/bin/python scripts/tracker_relock.py data/synth2
 
-Prints one markdown table: a row per song with a tempo change.
+Prints one markdown table: a row per song with a tempo change; then a second, a row per song with
+beats: where the tracker's phase sits on the song's beat after its first SETTLE_S seconds (the
+circular mean of the phase error, in beats: 0 on the beat, ±0.5 on the off-beat) and the fraction
+of frames within LOCK_RAD of the true phase. A lock on the wrong phase shows there, not as a
+re-lock time (the reggae songs' organ and bass on the off-beats, `docs/corpus.md`'s one-drop).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from export.data.synth_v2 import beat_index  # noqa: E402
 LOCK_RAD = 0.5  # radians of mean phase error (a twelfth of a beat) that still count as locked
 LOCK_WINDOW_S = 1.0  # seconds per window of the phase error's circular mean
 END_MARGIN_S = 2.0  # seconds before the last segment's end that the lock must hold up to
+SETTLE_S = 10.0  # seconds from the song's start left out of the phase table: the tracker's first lock
 
 
 def phase_error(beat_sin: np.ndarray, beat_cos: np.ndarray, beats_s: np.ndarray) -> np.ndarray:
@@ -59,6 +64,13 @@ def relock_s(error: np.ndarray, change_s: float, end_s: float) -> float | None:
     return None
 
 
+def phase_bias(error: np.ndarray) -> tuple[float, float]:
+    """error (J,) radians -> (the circular mean phase error in beats, in (-0.5, 0.5]; the fraction of
+    frames within LOCK_RAD)."""
+    mean = np.angle(np.exp(1j * error).mean()) / (2 * np.pi)
+    return float(mean), float(np.mean(np.abs(error) < LOCK_RAD))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("data", type=Path, help="a synth-v2 dataset folder (dancer synth-data)")
@@ -66,19 +78,25 @@ def main(argv: list[str] | None = None) -> int:
     manifest = json.loads((args.data / "manifest.json").read_text())
     print("| song | change | from -> to BPM | at (s) | tracker locked after (s) |")
     print("|---|---|---|---|---|")
+    phases = []
     for name, info in manifest["stimuli"].items():
-        segments = info.get("tempo_segments") or []
-        if len(segments) < 2 or not info.get("beats"):
+        if not info.get("beats"):
             continue
         audio, rate = load_audio(args.data / info["audio"])
         x = extract(audio, rate, beat=True)
         error = phase_error(x[:, 3], x[:, 4], np.asarray(info["beats"], float))
+        phases.append((name, info.get("tempo_bpm"), *phase_bias(error[int(SETTLE_S * FPS):])))
+        segments = info.get("tempo_segments") or []
         for k in range(1, len(segments)):
             before, seg = segments[k - 1], segments[k]
             end = segments[k + 1]["start_s"] if k + 1 < len(segments) else seg["end_s"]
             lag = relock_s(error, seg["start_s"], end)
             print(f"| {name} | {seg['kind']} | {before['bpm_end']:.0f} -> {seg['bpm_end']:.0f} | {seg['start_s']:.1f} | "
                   + ("never" if lag is None else f"{lag:.1f}") + " |")
+    print(f"\n| song | BPM | tracker phase on the beat after {SETTLE_S:g} s (beats) | frames within {LOCK_RAD} rad |")
+    print("|---|---|---|---|")
+    for name, bpm, bias, within in phases:
+        print(f"| {name} | {bpm:.0f} | {bias:+.2f} | {within:.2f} |")
     return 0
 
 

@@ -162,7 +162,8 @@ def describe_run(model, model_path: Path, dataset, test, unseen_from: dict, seco
                      "beat_align": {"definition": "AIST++ / Bailando: mean over music beats of exp(-d^2 / 2 sigma^2), "
                                     "d = distance to the nearest local minimum of the smoothed mean joint speed",
                                     "sigma_s": em.BEAT_SIGMA_S, "smooth_s": em.BEAT_SMOOTH_S,
-                                    "music_beats": f"tempo grid where pulse clarity >= {BEAT_PC_MIN}"},
+                                    "music_beats": "a rendered song's beats (every one), else the tempo grid where pulse "
+                                    f"clarity >= {BEAT_PC_MIN}"},
                      "tempo_following": tempo_settings(),
                      "fid_k": {"window_s": em.KINETIC_WINDOW_S, "hop_s": em.KINETIC_HOP_S,
                                "features": "per joint: mean horizontal KE, mean vertical KE, mean |a| (66)"},

@@ -94,24 +94,32 @@ def stimulus_info(dataset, name: str) -> dict:
     return info
 
 
-def music_beats(dataset, stimulus: str, features: np.ndarray) -> np.ndarray:
-    """Beat times (s) of a stimulus: its beats as the manifest lists them (a rendered song's), else
-    its tempo grid, where the pulse is clear (pc >= BEAT_PC_MIN).
+def music_beats(dataset, stimulus: str, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Beat times (s) of a stimulus, and its half beats, the midpoints of neighbouring beats
+    (export/evaluate/measures.py's half_beats): (beats (n,), half beats (m,)).
 
-    The package's stimuli put kicks on the grid k * 60 / tempo from t = 0 and have beatless sections;
+    A rendered song's beats are the manifest's (synth-data version 2, docs/corpus.md), every one of
+    them: the renderer put a beat there, through a break without drums too, and the dataset's
+    dancers lock to them (their phase-locked loop runs on the MIDI beats); its beatless stimuli are
+    recordings of their own. Measured on the v2 test songs, a pulse clarity filter kept 7 of 69
+    beats of the piano song and 15 of 133 of the drum-and-bass one: an alignment of a handful of beats.
+    Any other stimulus has its tempo grid, kept where the pulse is clear (pc >= BEAT_PC_MIN): the
+    package's stimuli put kicks on the grid k * 60 / tempo from t = 0 and have beatless sections, and
     pulse clarity is how the model hears whether a beat is there. No tempo (noise, drones): no beats.
     """
     info = stimulus_info(dataset, stimulus)
-    tempo = info.get("tempo_bpm")
-    if info.get("beats"):  # a rendered song's exact beats (synth-data version 2, docs/corpus.md)
+    if info.get("beats"):
         beats = np.asarray(info["beats"], dtype=float)
         beats = beats[beats < len(features) / FPS]
-    else:
-        beats = em.beats_from_tempo(tempo or 0.0, len(features) / FPS)
-    if beats.size == 0:
-        return beats
-    idx = np.minimum(np.round(beats * FPS).astype(int), len(features) - 1)
-    return beats[features[idx, 0] >= BEAT_PC_MIN]
+        half = em.half_beats(beats)
+        return beats, half[half < len(features) / FPS]
+    beats = em.beats_from_tempo(info.get("tempo_bpm") or 0.0, len(features) / FPS)
+
+    def clear(times: np.ndarray) -> np.ndarray:
+        idx = np.minimum(np.round(times * FPS).astype(int), len(features) - 1)
+        return times[features[idx, 0] >= BEAT_PC_MIN] if times.size else times
+
+    return clear(beats), clear(em.half_beats(beats))
 
 
 def condition_stimuli(recordings, unseen_info: list[dict]) -> dict[str, list[str]]:

@@ -41,6 +41,7 @@ SPEED_GROUPS = {"head": HEAD, "hands": HANDS, "feet": FEET}
 
 BEAT_SIGMA_S = 0.05  # seconds: AIST++/Bailando use sigma = 3 frames at 60 fps
 BEAT_SMOOTH_S = 5 / 60  # seconds: Bailando smooths the kinetic velocity with sigma = 5 frames at 60 fps
+HALF_BEAT_GAP = 1.5  # beat intervals over this x the median: a beatless passage between them, no half beat
 KINETIC_WINDOW_S = 2.0  # seconds per kinetic-feature window
 KINETIC_HOP_S = 1.0  # seconds between window starts
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -133,6 +134,20 @@ def beat_alignment(music_beats_s: np.ndarray, motion_beats_s: np.ndarray,
     right = motion[np.minimum(pos, motion.size - 1)]
     d = np.minimum(np.abs(music - left), np.abs(music - right))
     return float(np.exp(-(d**2) / (2.0 * sigma_s**2)).mean())
+
+
+def half_beats(beats_s: np.ndarray) -> np.ndarray:
+    """Beat times (n,) s -> the half-beat grid: the midpoint of each pair of neighbouring beats
+    (m,) s. Why midpoints, not the beats shifted by half the main period: after a tempo change the
+    song's half beat moves with its beat (a jump from 104 to 125 BPM put the shifted grid 48 ms off
+    it). Neighbours only: a pair further apart than HALF_BEAT_GAP x the median beat interval spans
+    a gap in the grid (a song's beatless passage) and has no half beat between them."""
+    b = np.sort(np.asarray(beats_s, np.float64).ravel())
+    if b.size < 2:
+        return np.zeros(0)
+    gaps = np.diff(b)
+    near = gaps <= HALF_BEAT_GAP * np.median(gaps)
+    return (0.5 * (b[1:] + b[:-1]))[near]
 
 
 def beats_from_tempo(bpm: float, seconds: float, offset_s: float = 0.0) -> np.ndarray:

@@ -143,7 +143,7 @@ def findings(report: dict) -> list[str]:
     f_on, f_off = (spread_mean(res["own"]["follow"].get(k)) for k in ("beat_align", "beat_align_offbeat"))
     r_on, r_off = (spread_mean(ref.get(k)) for k in ("beat_align", "beat_align_offbeat"))
     if None not in (on, off, r_on, r_off):
-        # Locking shows as a difference between the beat grid and the half-beat-shifted grid; the
+        # Locking shows as a difference between the beat grid and the half-beat grid; the
         # recordings say which side a locked dancer's speed minima fall on.
         rec_lock, gen_lock = r_on - r_off, on - off
         if abs(rec_lock) < 0.1:
@@ -152,7 +152,7 @@ def findings(report: dict) -> list[str]:
             verdict = "the generated motion locks to the beat as the recordings do."
         else:
             verdict = "the generated motion does NOT lock to the beat as the recordings do."
-        lines.append(f"Beat alignment, own music (beat grid / half-beat-shifted grid): recordings {r_on:.2f} / {r_off:.2f}, "
+        lines.append(f"Beat alignment, own music (beat grid / half-beat grid): recordings {r_on:.2f} / {r_off:.2f}, "
                      f"generate {on:.2f} / {off:.2f}, follow {f_on:.2f} / {f_off:.2f}: {verdict}")
     j_own, j_noise = spread_mean(res["own"]["follow"]["jerk_mps3"]), spread_mean(res["noise"]["follow"]["jerk_mps3"])
     if j_own is not None and j_noise is not None:
@@ -232,7 +232,8 @@ def report_markdown(report: dict) -> str:
         f"measured r {true_r(c) if true_r(c) is None else round(true_r(c), 2)})" for c in report["couplings"]) + ".", "",
         f"Beat alignment: {st['beat_align']['definition']}; sigma {st['beat_align']['sigma_s']} s, speed smoothed "
         f"{st['beat_align']['smooth_s']:.3f} s; music beats = {st['beat_align']['music_beats']}; `beat_align_offbeat` is "
-        "the same motion against the grid shifted half a beat (chance level). Undefined (–) without beats.",
+        "the same motion against the half beats, the midpoints of neighbouring beats (the other phase; they move "
+        "with the beat through a tempo change). Undefined (–) without beats.",
         f"FID_k: kinetic features ({st['fid_k']['features']}) of {st['fid_k']['window_s']:g} s windows, z-scored by the "
         "real set, Fréchet distance against the test recordings; `recordings` is training against test recordings.", ""]
     if report.get("stability"):

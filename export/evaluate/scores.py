@@ -22,13 +22,12 @@ from export.evaluate.tempo_following import change_measures, tempo_measures
 NLL_BLOCK_S = 20.0
 
 
-def motion_measures(motion: np.ndarray, features: np.ndarray, reference: np.ndarray, beats: np.ndarray,
+def motion_measures(motion: np.ndarray, features: np.ndarray, reference: np.ndarray, beats: tuple,
                     couplings: list[dict], start: int, period_s: float | None, changes=()) -> dict:
     """Every per-motion measure. motion/reference (T, 22, 3) metres, features (T, 3) raw; frames >= start.
+    beats: export/evaluate/conditions.py's music_beats, (beats, half beats) in s on the song's clock.
     period_s: the music's beat period (None without a tempo); changes: its tempo changes
     (export/evaluate/tempo_following.py's tempo_changes, on the song's clock, frame 0 at 0 s)."""
-    offbeat_s = _half_beat(period_s)
-
     seg = motion[start:]
     out = dict(em.jitter(seg))
     out.update({f"speed_{k}_mps": v for k, v in em.mean_speeds(seg).items()})
@@ -38,10 +37,11 @@ def motion_measures(motion: np.ndarray, features: np.ndarray, reference: np.ndar
             None if not np.any(features[:, FEATURE_NAMES.index(c["feature"])])
             else coupling_r(motion, features, c["measure"], c["feature"], FPS, lag_s=float(c.get("lag_s", 0.0))))
     motion_beats = em.kinematic_beats(seg) + start / FPS
-    beats = beats[beats >= start / FPS]
-    out["beat_align"] = em.beat_alignment(beats, motion_beats)
-    # Chance level: the same motion against the grid shifted by half a beat.
-    out["beat_align_offbeat"] = em.beat_alignment(beats + offbeat_s, motion_beats) if offbeat_s else None
+    on, half = (b[b >= start / FPS] for b in beats)
+    out["beat_align"] = em.beat_alignment(on, motion_beats)
+    # The other phase: the same motion against the half beats, the midpoints of neighbouring beats
+    # (they move with the beat through a tempo change). None where there are none.
+    out["beat_align_offbeat"] = em.beat_alignment(half, motion_beats) if half.size else None
     out.update(tempo_measures(seg, 60.0 / period_s if period_s else None))
     out.update(change_measures(seg, list(changes), start / FPS))
     return out
@@ -97,11 +97,6 @@ def trivial_baselines(train_units: list[np.ndarray], test_units: np.ndarray, sta
 
 
 # ----- the experiment ---------------------------------------------------------------------------
-
-
-def _half_beat(period: float | None) -> float | None:
-    """The offbeat shift (s) of a beat period, None without a beat."""
-    return period / 2 if period else None
 
 
 def reference_measures(real: np.ndarray, features: np.ndarray, beats: list, periods: list, couplings: list[dict],

@@ -197,6 +197,11 @@ def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the free-run loss's rhythm term: R times one minus the correlation of the free run's "
                              "part speeds with the dancer's, frame by frame, so the dance's pulses must fall where "
                              "the dancer's do, on the beat (default 0: off; the free-run stages keep it)")
+    parser.add_argument("--free-run-phase", type=float, default=0.0, metavar="Q",
+                        help="the free-run loss's phase term: Q times one minus the correlation of the free run's "
+                             "beat-synchronous speed profile (part speeds averaged by the phase of the beat it hears, "
+                             "beat_sin / beat_cos) with the dancer's, so its pulses come back at the dancer's phase "
+                             "every beat (default 0: off; needs a model that hears the beat)")
     parser.add_argument("--free-run-still", type=float, default=0.0, metavar="S",
                         help="a pool dancer that hears silence or noise keeps each second's mean joint speed at "
                              "least S times the dancer's own over those frames (a hinge: nothing above it; "
@@ -220,6 +225,10 @@ def _add_free_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --free-run-minutes: the fraction of restarted pool dancers that go on to another "
                              "training song, silence or white noise instead of their own music, so the bare model "
                              f"also stays up on what it was not danced to (default {HEAR_OTHER:g})")
+    parser.add_argument("--free-run-switch", type=float, default=0.0, metavar="P",
+                        help="with --free-run-minutes: each update, each pool dancer on a training song goes on to "
+                             "another training song with probability P, in mid-dance (its state kept), so the free "
+                             "runs meet tempo changes and learn to follow them (default 0: only restarts change songs)")
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -244,6 +253,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--free-run-body must be a non-negative weight")
     if not (args.free_run_rhythm >= 0 and math.isfinite(args.free_run_rhythm)):
         raise UsageError("--free-run-rhythm must be a non-negative weight")
+    if not (args.free_run_phase >= 0 and math.isfinite(args.free_run_phase)):
+        raise UsageError("--free-run-phase must be a non-negative weight")
     if not 0 <= args.free_run_still < 1:
         raise UsageError("--free-run-still must be a fraction from 0 up to 1")
     if not (args.free_run_minutes >= 0 and math.isfinite(args.free_run_minutes)):
@@ -252,6 +263,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--free-run-stages must be 0 to {len(STAGES)}")
     if not 0 <= args.free_run_hear <= 1:
         raise UsageError("--free-run-hear must be a fraction from 0 to 1")
+    if not 0 <= args.free_run_switch <= 1:
+        raise UsageError("--free-run-switch must be a fraction from 0 to 1")
     longest = math.inf if args.free_run_minutes > 0 else args.seq_len - WARMUP_FRAMES - 1 - args.free_run_lead
     if args.free_run and not (args.free_run_lead >= 0 and BLOCK_FRAMES <= args.free_run_frames <= longest):
         raise UsageError(f"--free-run-frames must be at least {BLOCK_FRAMES}" if longest == math.inf else

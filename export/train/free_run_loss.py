@@ -28,7 +28,11 @@ the root's bounce over the feet), log(mean speed) of the free run with the dance
 same frames and music: a free run may dance differently from the recording but not faster or
 calmer. With `--free-run-rhythm R` it also asks for the dancer's rhythm: R times one minus the
 correlation of the two runs' part speeds frame by frame (`FreeRunScore.rhythm_term`), which only a
-dance whose pulses fall on the dancer's, and so on the beat, lowers. Pool dancers that hear silence or noise (`--free-run-hear`) have no dancer to match and
+dance whose pulses fall on the dancer's, and so on the beat, lowers. With `--free-run-phase Q` also Q
+times one minus the correlation of the two runs' beat-synchronous speed profiles
+(`FreeRunScore.phase_term`): each run's part speeds averaged by where in the beat they fall, the
+beat as the model hears it (beat_sin, beat_cos), so only the pulses that come back beat after beat
+at the same phase count, and the draws' jitter and the phrases' swells average out. Pool dancers that hear silence or noise (`--free-run-hear`) have no dancer to match and
 are scored on the body term alone; with `--free-run-still S` also on a floor: each second's mean
 joint speed at least S times the speed the same dancer had over those frames to its own music (a
 hinge on the log ratio, nothing above it), because nothing else in the loss tells stillness from
@@ -52,6 +56,9 @@ CHUNK_FRAMES = 30  # truncated backpropagation: state and fed-back pose are cut 
 BLOCK_FRAMES = FPS  # the speed term compares one second at a time
 RHYTHM_SMOOTH_FRAMES = 3  # the rhythm term's moving average of the speeds: the draws' frame-to-frame jitter out,
 #                           rhythms up to 10 Hz kept (a speed pulses at twice a step's rate: 6 Hz at 180 BPM)
+PHASE_BINS = 8  # the phase term's profile: mean speed at 8 phases of the beat (an eighth of a beat, 62 ms at 120 BPM)
+PHASE_KAPPA = 4.0  # von Mises concentration of each phase bin's weights: neighbouring bins overlap, none is empty
+PHASE_MIN_BEATS = 2.0  # a row that heard fewer beats (its phase's advance, confidence-weighted) has no profile
 RHYTHM_STILL_M2PS2 = 1e-6  # a part whose speed varies less than this (mean square, (m/s)^2) has no pulse to match
 SPEED_FLOOR_MPS = 0.05  # added inside the log: a still dancer's second is not infinitely far from 0.01 m/s
 BODY_WEIGHT = 30.0  # per metre of body excess against one unit of squared log speed ratio
@@ -127,8 +134,14 @@ class FreeRunScore:
     each BODY_MEASURES measure (engine.plausibility.fit_body_range)."""
 
     def __init__(self, span: np.ndarray, pose_min: np.ndarray, body_lo, body_hi, device=None, rhythm: float = 0.0,
-                 still: float = 0.0):
+                 still: float = 0.0, phase: float = 0.0, beat_columns: tuple[int, int] | None = None):
         self.rhythm = float(rhythm)  # the rhythm term's weight inside the speed term (--free-run-rhythm)
+        self.phase = float(phase)  # the phase term's weight inside the speed term (--free-run-phase)
+        # beat_sin's and beat_cos's columns among the model's features (clipped, not z-scored: the
+        # phase circle as heard); None: the model does not hear the beat, and the phase term is off
+        self.beat_columns = beat_columns
+        if self.phase > 0 and beat_columns is None:
+            raise ValueError("the phase term needs a model that hears beat_sin and beat_cos")
         self.still = float(still)  # untimed rows' speed floor, a fraction of the dancer's own (--free-run-still)
         f = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32, device=device)  # noqa: E731
         self.span, self.pose_min = f(span), f(pose_min)
@@ -180,6 +193,37 @@ class FreeRunScore:
         pulsing = (t_power > RHYTHM_STILL_M2PS2 * t.shape[1]).to(r.dtype)
         return ((1.0 - r) * pulsing).sum() / pulsing.sum().clamp_min(1.0)
 
+    def phase_term(self, gen: torch.Tensor, true: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
+        """gen, true (B, T, 22, 3) metres, the same frames and music; heard (B, T, F) the features the
+        free run heard at those frames (normalised) -> scalar: 1 - the Pearson r, over PHASE_BINS
+        phases of the beat, between the two runs' beat-synchronous speed profiles, averaged over the
+        rows that heard at least PHASE_MIN_BEATS beats and the parts whose profile the dancer varies.
+
+        A profile is each part's frame speed averaged with von Mises weights around each bin's phase,
+        the weights scaled by the tracker's confidence (|(beat_sin, beat_cos)|: no beat, no weight).
+        Why beside the rhythm term: a frame-by-frame correlation is mostly the draws' jitter and the
+        swell of a phrase; the profile keeps only what returns at the same phase every beat, which is
+        what a beat-alignment score counts. The heard phase, not an annotation: any dataset has it."""
+        g, t = self.frame_speeds(gen), self.frame_speeds(true)  # (B, T - RHYTHM_SMOOTH_FRAMES, 4)
+        n = g.shape[1]
+        # frame_speeds' j spans frames j..j + RHYTHM_SMOOTH_FRAMES: the phase of its middle frame
+        mid = heard[:, RHYTHM_SMOOTH_FRAMES // 2 + 1:RHYTHM_SMOOTH_FRAMES // 2 + 1 + n]
+        s, c = mid[..., self.beat_columns[0]], mid[..., self.beat_columns[1]]
+        confidence = (s.square() + c.square()).sqrt()  # (B, n)
+        angle = torch.atan2(s, c)
+        centres = torch.arange(PHASE_BINS, device=gen.device, dtype=gen.dtype) * (2 * np.pi / PHASE_BINS)
+        w = torch.exp(PHASE_KAPPA * (torch.cos(angle.unsqueeze(-1) - centres) - 1.0)) * confidence.unsqueeze(-1)  # (B, n, K)
+        mass = w.sum(1)  # (B, K)
+        g_prof = torch.einsum("bnk,bnp->bkp", w, g) / mass.unsqueeze(-1).clamp_min(1e-9)  # (B, K, 4)
+        t_prof = torch.einsum("bnk,bnp->bkp", w, t) / mass.unsqueeze(-1).clamp_min(1e-9)
+        g_prof, t_prof = g_prof - g_prof.mean(1, keepdim=True), t_prof - t_prof.mean(1, keepdim=True)
+        t_power = t_prof.square().sum(1)  # (B, 4)
+        r = (g_prof * t_prof).sum(1) / (g_prof.square().sum(1) * t_power + 1e-18).sqrt()
+        step = torch.atan2(torch.sin(angle[:, 1:] - angle[:, :-1]), torch.cos(angle[:, 1:] - angle[:, :-1]))
+        heard_beats = (step.abs() * confidence[:, 1:]).sum(1) / (2 * np.pi)  # (B,) beats, confidence-weighted
+        counts = ((t_power > RHYTHM_STILL_M2PS2 * PHASE_BINS) & (heard_beats >= PHASE_MIN_BEATS).unsqueeze(-1)).to(r.dtype)
+        return ((1.0 - r) * counts).sum() / counts.sum().clamp_min(1.0)
+
     def still_term(self, gen: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
         """gen, true (B, T, 22, 3) metres, the free run on silence or noise and the dancer's own
         motion over the same frames (danced to its music) -> scalar: the mean over rows and seconds
@@ -205,14 +249,15 @@ class FreeRunScore:
         return torch.relu(self.pose_min - flat) + torch.relu(flat - (self.pose_min + self.span))
 
     def __call__(self, anchor: torch.Tensor, drawn: torch.Tensor, true_from: torch.Tensor,
-                 timed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 timed: torch.Tensor | None = None, heard: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """anchor (B, 66) and drawn (B, T, 66) the free run's units (free_run's outputs), true_from
         (B, T + 1, 66) the true poses of the same frames -> (speed term, body term), scalars: the
         mean squared log ratio of the per-second part speeds, and per frame the mean summed excess
         of the body measures and of the coordinates over their training ranges. timed (B,) bool:
         the rows whose true poses were danced to what the free run heard (default all); only they
         have a speed to keep (silence and noise have no recorded dance), every row has a body; with
-        `still` > 0 the other rows' still_term is added to the speed term."""
+        `still` > 0 the other rows' still_term is added to the speed term. heard (B, T + 1, F): the
+        features heard at those frames, for the phase term (with `phase` > 0; without heard it is 0)."""
         gen = self.metres(torch.cat([anchor.unsqueeze(1), drawn], dim=1))
         excess = self.body_excess(gen[:, 1:]).sum(-1) + self.range_excess(gen[:, 1:]).sum(-1)
         if timed is None:
@@ -226,6 +271,8 @@ class FreeRunScore:
         speed = (log_ratio ** 2).mean()
         if self.rhythm > 0:
             speed = speed + self.rhythm * self.rhythm_term(gen[timed], true)
+        if self.phase > 0 and heard is not None:
+            speed = speed + self.phase * self.phase_term(gen[timed], true, heard[timed])
         return speed + still, excess.mean()
 
 
@@ -242,7 +289,8 @@ def free_run_terms(model: MDRNN, x: torch.Tensor, score: FreeRunScore, frames: i
         raise ValueError(f"windows of {T} frames are too short for a free run of {lead} + {frames} frames")
     start = generator_start if generator_start is not None else int(torch.randint(WARMUP_FRAMES, latest + 1, ()))
     anchor, drawn = free_run(model, x, start, frames, lead=lead, lock=(score.span, score.pose_min))
-    return score(anchor, drawn, x[:, start + lead:start + lead + frames + 1, :POSE_DIM])
+    frames_x = x[:, start + lead:start + lead + frames + 1]
+    return score(anchor, drawn, frames_x[..., :POSE_DIM], heard=frames_x[..., POSE_DIM:])
 
 
 class FreeRunPool:
@@ -269,8 +317,9 @@ class FreeRunPool:
     RESTART_P = 0.02
 
     def __init__(self, frames: list[np.ndarray], rows: int, max_minutes: float, device=None,
-                 sounds: list[np.ndarray] = (), hear_other: float = 0.0):
+                 sounds: list[np.ndarray] = (), hear_other: float = 0.0, switch: float = 0.0):
         self.seqs = [torch.as_tensor(f, device=device) for f in frames]
+        self.switch = switch
         self.sounds = [torch.as_tensor(s, device=device) for s in sounds]
         self.hear_other = hear_other
         self.rows, self.max_frames = rows, int(max_minutes * 60 * FPS)
@@ -299,9 +348,21 @@ class FreeRunPool:
             if pick < len(self.sounds):
                 self.sound[row] = pick
                 continue
-            others = [r for r in range(len(self.seqs)) if r != int(self.rec[row])]
-            self.rec[row] = others[int(torch.randint(len(others), ()))]
-            self.pos[row] = int(torch.randint(len(self.seqs[int(self.rec[row])]), ()))
+            self._to_other_song(row)
+
+    def _to_other_song(self, row) -> None:
+        """Dancer `row` hears another training recording's song from a random frame of it."""
+        others = [r for r in range(len(self.seqs)) if r != int(self.rec[row])]
+        self.rec[row] = others[int(torch.randint(len(others), ()))]
+        self.pos[row] = int(torch.randint(len(self.seqs[int(self.rec[row])]), ()))
+
+    def _switch_songs(self) -> None:
+        """Each dancer on a training song, with probability `switch`: another recording's song from a
+        random frame of it, the dancer's state, pose and skeleton kept."""
+        if self.switch <= 0 or len(self.seqs) < 2:
+            return
+        for row in torch.nonzero((torch.rand(self.rows) < self.switch) & (self.sound < 0))[:, 0]:
+            self._to_other_song(row)
 
     def _restart(self, model: MDRNN, which: torch.Tensor) -> None:
         """Put the dancers flagged in `which` (rows,) bool back at a random true moment, their
@@ -330,6 +391,7 @@ class FreeRunPool:
         done = (self.age >= self.max_frames) | (torch.rand(self.rows) < self.RESTART_P)
         if bool(done.any()):
             self._restart(model, done)
+        self._switch_songs()  # after the restarts: a dancer switched mid-dance has a state of its own
         x = self._inputs(lead + frames + 1)  # features heard, and the true poses for the speed term
         anchor, drawn, state, pose = roll(model, x[..., POSE_DIM:], self.state, self.pose, lead, frames,
                                           lambda p: lock_to_bones(p, self.bones, score.span, score.pose_min), chunk)
@@ -337,7 +399,8 @@ class FreeRunPool:
         self.pose = pose.detach()
         self.pos += lead + frames
         self.age += lead + frames
-        return score(anchor, drawn, x[:, lead:lead + frames + 1, :POSE_DIM], (self.sound < 0).to(anchor.device))
+        scored = x[:, lead:lead + frames + 1]
+        return score(anchor, drawn, scored[..., :POSE_DIM], (self.sound < 0).to(anchor.device), scored[..., POSE_DIM:])
 
 
 def pool_sounds(feature_norm: list[dict], names, seconds: float = NOISE_SECONDS) -> list[np.ndarray]:

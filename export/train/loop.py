@@ -468,17 +468,27 @@ def make_recipe(args, windows: Windows, batches_per_epoch: int, device: torch.de
     span = normalise.pose_span(windows.norms.pose_min, windows.norms.pose_max)
     score = pool = None
     if args.free_run > 0:  # body_range: the run's facts' (run_facts), the training split's
+        names = list(windows.dataset.feature_names)
+        phase = getattr(args, "free_run_phase", 0.0)
+        if phase > 0 and not {"beat_sin", "beat_cos"} <= set(names):
+            raise UsageError(f"--free-run-phase needs a model that hears the beat (beat_sin, beat_cos); its features: {', '.join(names)}")
+        beat_columns = (names.index("beat_sin"), names.index("beat_cos")) if phase > 0 else None
         score = FreeRunScore(span, windows.norms.pose_min, body_range["lo"], body_range["hi"], device,
-                             getattr(args, "free_run_rhythm", 0.0), getattr(args, "free_run_still", 0.0))
+                             getattr(args, "free_run_rhythm", 0.0), getattr(args, "free_run_still", 0.0),
+                             phase, beat_columns)
         minutes = args.free_run_minutes
         log(f"free-run loss: weight {args.free_run:g} (body {args.free_run_body:g}" + (f", rhythm {score.rhythm:g}" if score.rhythm else "")
+            + (f", phase {score.phase:g}" if score.phase else "")
             + (f", silence and noise kept at >= {score.still:g}x the dancer's speed" if score.still else "") + f"), {args.free_run_frames} frames scored after {args.free_run_lead} "
-            "unscored, " + _free_run_source(minutes, args.free_run_lead + args.free_run_frames, args.free_run_hear))
+            "unscored, " + _free_run_source(minutes, args.free_run_lead + args.free_run_frames, args.free_run_hear)
+            + (f", each dancer switched to another song in mid-dance with probability {args.free_run_switch:g} an update"
+               if minutes > 0 and getattr(args, "free_run_switch", 0.0) > 0 else ""))
         if minutes > 0:
             # the sounds cost a feature extraction at start-up: only for a pool that will hear them
             sounds = pool_sounds(windows.norms.feature_norm, windows.dataset.feature_names) if args.free_run_hear else []
             pool = FreeRunPool([windows.norms.frames(r.motion, r.features) for r in windows.dataset.split("train")],
-                               args.batch_size, minutes, device, sounds, args.free_run_hear)
+                               args.batch_size, minutes, device, sounds, args.free_run_hear,
+                               getattr(args, "free_run_switch", 0.0))
     return Recipe(pose_noise, walk_scale, gt_frames, gen_max, warmup_steps, args.auto_condition_feed,
                   args.auto_condition_loss, cfg.velocity_dropout, recovery,
                   torch.as_tensor(span, dtype=torch.float32, device=device), args.free_run,

@@ -32,3 +32,8 @@ def test_each_run_is_a_stage_and_the_epochs_run_on_along_the_chain(tmp_path):
     assert [float(r["val_nll"]) for r in rows] == [-11.0, -21.0, -26.0, -25.0, -27.0]
     assert rows[0]["val_gen_in_range"] == ""  # a run without free-run checks leaves them empty
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a chain goes on from its own csv: its stages kept, the next run one stage after its last
+    third = _run(tmp_path / "c", [-30.0])
+    assert chain.main([str(out_csv), str(third), "--csv", str(tmp_path / "on.csv"), "--png", str(out_png)]) == 0
+    rows = list(csv.DictReader((tmp_path / "on.csv").open()))
+    assert [int(r["stage"]) for r in rows] == [1, 1, 1, 2, 2, 3] and [int(r["epoch"]) for r in rows] == [1, 2, 3, 4, 5, 6]

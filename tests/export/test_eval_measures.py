@@ -77,6 +77,21 @@ def test_beats_a_quarter_period_off_score_low_and_no_beats_is_undefined():
     assert em.beat_alignment(beats, np.zeros(0)) == 0.0
 
 
+def test_the_half_beats_move_with_a_tempo_change_and_skip_a_beatless_passage():
+    """A jump from 104 to 125 BPM: each half beat lies midway between its neighbours on both sides
+    of the jump (the grid shifted by half the first period misses the second tempo's by 48 ms), and
+    a passage without beats has no half beat in it."""
+    slow, fast = np.arange(0.0, 10.0, 60 / 104), 10.0 + np.arange(0.0, 10.0, 60 / 125)
+    beats = np.concatenate([slow, fast[fast > slow[-1] + 0.3], 30.0 + np.arange(0.0, 5.0, 60 / 125)])
+    half = em.half_beats(beats)
+    assert np.all(np.diff(half) > 0)
+    late = half[(half > 12.0) & (half < 19.0)]
+    assert np.allclose(late - fast[np.searchsorted(fast, late) - 1], 30 / 125)  # midway at the new tempo
+    assert not np.any((half > 20.5) & (half < 29.9))  # the gap between 20 s and 30 s: no half beat
+    assert len(half) == len(beats) - 2  # every neighbouring pair but the one across the gap
+    assert em.half_beats(beats[:1]).size == 0
+
+
 def test_beats_from_tempo_are_evenly_spaced():
     b = em.beats_from_tempo(120, 3.0, offset_s=0.1)
     assert np.allclose(np.diff(b), 0.5) and b[0] == pytest.approx(0.1) and b[-1] < 3.0

@@ -135,7 +135,7 @@ def test_the_pools_dancers_carry_on_across_updates_and_restart_at_a_true_moment_
     captured = []
     real_score = score.__call__
     monkeypatch.setattr(FreeRunScore, "__call__",
-                        lambda self, a, d, t, timed=None: captured.append((a, d)) or real_score(a, d, t, timed))
+                        lambda self, a, d, t, timed=None, heard=None: captured.append((a, d)) or real_score(a, d, t, timed, heard))
     pool.terms(model, score, frames=30, lead=0)  # fresh: every dancer starts at a true moment
     start = pool.pos.clone() - 30
     assert torch.allclose(captured[0][0], torch.as_tensor(frames[0][start.numpy(), :POSE_DIM]))
@@ -231,6 +231,35 @@ def test_pool_dancers_sent_to_another_song_start_from_their_own_dancer_and_hear_
         assert np.abs(frames[int(stay.rec[row])][:, :POSE_DIM] - stay.pose[row].numpy()).sum(1).min() < 1e-6
 
 
+def test_pool_dancers_switched_in_mid_dance_keep_their_state_and_hear_and_are_scored_on_the_other_song(monkeypatch):
+    """--free-run-switch: the song changes under a dancer without a restart: its recurrent state,
+    pose, skeleton and age are its own, it hears the other recording from a random frame, and the
+    truth it is scored against is that recording's dancer; a dancer hearing a sound stays on it."""
+    frames, lo, hi = _two_recordings()
+    torch.manual_seed(2)
+    model = MDRNN(PRESETS["small"])
+    monkeypatch.setattr(FreeRunPool, "RESTART_P", 0.0)
+    pool = FreeRunPool(frames, rows=6, max_minutes=1.0, sounds=[np.zeros((1, 3), np.float32)], switch=1.0)
+    pool._restart(model, torch.ones(6, dtype=torch.bool))
+    pool.sound[5] = 0  # this one hears silence
+    before = (pool.rec.clone(), [(h.clone(), c.clone()) for h, c in pool.state], pool.pose.clone(),
+              pool.bones.clone(), pool.age.clone())
+    pool._switch_songs()
+    assert torch.equal(pool.rec[:5], 1 - before[0][:5]) and pool.rec[5] == before[0][5]
+    assert all(torch.equal(h, h0) and torch.equal(c, c0) for (h, c), (h0, c0) in zip(pool.state, before[1]))
+    assert torch.equal(pool.pose, before[2]) and torch.equal(pool.bones, before[3]) and torch.equal(pool.age, before[4])
+    x = pool._inputs(5)
+    for row in range(5):
+        heard = int(pool.rec[row])
+        assert x[row, :, POSE_DIM:].eq(heard).all()
+        assert torch.equal(x[row, :, :POSE_DIM], torch.as_tensor(frames[heard][int(pool.pos[row]) + np.arange(5), :POSE_DIM]))
+    still = FreeRunPool(frames, rows=6, max_minutes=1.0)  # default: no switch
+    still._restart(model, torch.ones(6, dtype=torch.bool))
+    recs = still.rec.clone()
+    still.terms(model, _score_for(_dance())[0], frames=30, lead=0)
+    assert torch.equal(still.rec, recs)
+
+
 def test_pool_dancers_hearing_silence_or_noise_hear_it_and_are_scored_on_their_body_only(monkeypatch):
     frames, lo, hi = _two_recordings()
     score = FreeRunScore(normalise.pose_span(lo, hi), lo, *(np.array([-9.0] * 5 + [-1.0]), np.array([9.0] * 6)))
@@ -241,7 +270,7 @@ def test_pool_dancers_hearing_silence_or_noise_hear_it_and_are_scored_on_their_b
     monkeypatch.setattr(FreeRunPool, "RESTART_P", 0.0)
     timed = []
     real_score = score.__call__
-    monkeypatch.setattr(FreeRunScore, "__call__", lambda self, a, d, t, m=None: timed.append(m) or real_score(a, d, t, m))
+    monkeypatch.setattr(FreeRunScore, "__call__", lambda self, a, d, t, m=None, h=None: timed.append(m) or real_score(a, d, t, m, h))
     speed, _ = pool.terms(model, score, frames=30, lead=0)
     assert float(speed) == 0.0 and not timed[0].any()  # silence and noise: no recorded dance, no speed
     assert set(pool.sound.tolist()) == {0, 1}
@@ -296,34 +325,40 @@ def test_a_few_updates_on_the_speed_term_bring_a_too_fast_free_run_towards_the_d
 @pytest.mark.slow
 def test_the_option_trains_and_rejects_bad_values(tmp_path, capsys):
     data = write_tiny_dataset(tmp_path / "d", frames=120)
-    assert train_run(data, tmp_path / "run", "--epochs", "1", "--seq-len", "80", "--free-run", "5",
-                     "--free-run-frames", "30", "--free-run-lead", "10") == 0
+    short = ("--epochs", "1", "--seq-len", "80", "--free-run", "5", "--free-run-frames", "30", "--free-run-lead", "10")
+    assert train_run(data, tmp_path / "run", *short) == 0
     assert ("free-run loss: weight 5 (body 30), 30 frames scored after 10 unscored, carried on across updates for "
             "up to 10 min, 0.375 of the restarts then hearing another song, silence or noise") in capsys.readouterr().out
     ckpt = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
     assert ckpt["args"]["free_run"] == 5.0
-    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "-1") == 2
-    assert "--free-run must be a non-negative weight" in capsys.readouterr().err
+    for option, value, message in (
+            ("--free-run", "-1", "--free-run must be a non-negative weight"),
+            ("--free-run-frames", "20", "--free-run-frames must be at least 30"),
+            ("--free-run-minutes", "-1", "--free-run-minutes must be a non-negative number"),
+            ("--free-run-hear", "1.5", "--free-run-hear must be a fraction from 0 to 1"),
+            ("--free-run-rhythm", "nan", "--free-run-rhythm must be a non-negative weight"),
+            ("--free-run-still", "1", "--free-run-still must be a fraction from 0 up to 1"),
+            ("--free-run-phase", "-1", "--free-run-phase must be a non-negative weight"),
+            ("--free-run-switch", "2", "--free-run-switch must be a fraction from 0 to 1")):
+        weight = () if option == "--free-run" else ("--free-run", "5")
+        assert train_run(data, tmp_path / "bad", "--epochs", "1", *weight, option, value) == 2, option
+        assert message in capsys.readouterr().err
     assert train_run(data, tmp_path / "bad", "--epochs", "1", "--seq-len", "80", "--free-run", "5", "--free-run-frames", "40",
                      "--free-run-lead", "10", "--free-run-minutes", "0") == 2  # from each window: it must fit
     assert "--free-run-frames must be 30 to 39" in capsys.readouterr().err
-    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-frames", "20") == 2
-    assert "--free-run-frames must be at least 30" in capsys.readouterr().err
-    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-minutes", "-1") == 2
-    assert "--free-run-minutes must be a non-negative number" in capsys.readouterr().err
-    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-hear", "1.5") == 2
-    assert "--free-run-hear must be a fraction from 0 to 1" in capsys.readouterr().err
-    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-rhythm", "nan") == 2
-    assert "--free-run-rhythm must be a non-negative weight" in capsys.readouterr().err
-    assert train_run(data, tmp_path / "rhythm", "--epochs", "1", "--seq-len", "80", "--free-run", "5",
-                     "--free-run-frames", "30", "--free-run-lead", "10", "--free-run-rhythm", "0.5") == 0
+    assert train_run(data, tmp_path / "rhythm", *short, "--free-run-rhythm", "0.5") == 0
     assert "free-run loss: weight 5 (body 30, rhythm 0.5), 30 frames" in capsys.readouterr().out
     assert torch.load(tmp_path / "rhythm" / "best.pt", weights_only=False)["args"]["free_run_rhythm"] == 0.5
-    assert train_run(data, tmp_path / "bad", "--epochs", "1", "--free-run", "5", "--free-run-still", "1") == 2
-    assert "--free-run-still must be a fraction from 0 up to 1" in capsys.readouterr().err
-    assert train_run(data, tmp_path / "still", "--epochs", "1", "--seq-len", "80", "--free-run", "5",
-                     "--free-run-frames", "30", "--free-run-lead", "10", "--free-run-still", "0.25") == 0
+    assert train_run(data, tmp_path / "still", *short, "--free-run-still", "0.25") == 0
     assert "silence and noise kept at >= 0.25x the dancer's speed" in capsys.readouterr().out
+    assert train_run(data, tmp_path / "bad", *short, "--free-run-phase", "1") == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # after the features' progress bar
+    assert "--free-run-phase needs a model that hears the beat (beat_sin, beat_cos)" in last
+    assert train_run(data, tmp_path / "phase", *short, "--features", "pulse_clarity,flux_low,flux_high,beat_sin,beat_cos",
+                     "--free-run-phase", "1", "--free-run-switch", "0.5") == 0
+    out = capsys.readouterr().out
+    assert "free-run loss: weight 5 (body 30, phase 1), 30 frames" in out
+    assert "switched to another song in mid-dance with probability 0.5 an update" in out
 
 
 def test_the_rhythm_term_asks_for_the_dancers_pulse_and_phase_not_its_amplitude():
@@ -349,3 +384,44 @@ def test_the_rhythm_term_asks_for_the_dancers_pulse_and_phase_not_its_amplitude(
     assert float(with_rhythm.detach()) == pytest.approx(float(plain_off) + 0.5 * rhythm["off"], rel=1e-5)
     with_rhythm.backward()
     assert float(u.grad.abs().sum()) > 0  # a gradient reaches the drawn poses
+
+
+def _heard_beat(frames: int, hz: float, confidence: float = 1.0) -> torch.Tensor:
+    """(1, frames, 2) beat_sin, beat_cos of a steady beat at hz, as the model hears it."""
+    t = np.arange(frames) / FPS
+    return torch.as_tensor(confidence * np.stack([np.sin(2 * np.pi * hz * t), np.cos(2 * np.pi * hz * t)], -1)[None],
+                           dtype=torch.float32)
+
+
+def test_the_phase_term_asks_for_the_dancers_phase_in_the_beat_not_its_jitter_or_amplitude():
+    """--free-run-phase: the beat-synchronous speed profile. A dance a quarter cycle off the dancer's (its
+    speed peaks where the dancer's dips, every beat) or at its own rate scores high; a bigger swing in
+    the dancer's phase scores 0; the draws' frame-to-frame jitter costs the rhythm term far more than
+    the phase term, which averages it out over the beats; no beat heard, no phase term."""
+    frames = 151
+    dance = _dance(frames, hz=1.0)  # the hands' speed pulses twice a cycle: on a 2 Hz beat
+    off_beat = _dance(frames, hz=1.0, seed=np.pi / 2)
+    own_rate = _dance(frames, hz=1.37)
+    bigger = _dance(frames, amplitude_m=0.3, hz=1.0)
+    jitter = dance + np.random.default_rng(0).normal(0.0, 0.01, dance.shape)
+    score, lo, hi = _score_for(np.concatenate([dance, off_beat, own_rate, bigger, jitter]), phase=1.0, beat_columns=(0, 1))
+    heard = _heard_beat(frames, 2.0)
+    true = score.metres(_units(dance, lo, hi))
+    phase = {name: float(score.phase_term(score.metres(_units(m, lo, hi)), true, heard))
+             for name, m in (("own", dance), ("off", off_beat), ("rate", own_rate), ("bigger", bigger), ("jitter", jitter))}
+    assert phase["own"] == pytest.approx(0.0, abs=1e-6) and phase["bigger"] == pytest.approx(0.0, abs=1e-4)
+    assert phase["off"] > 1.5 and phase["rate"] > 0.7
+    rhythm_jitter = float(score.rhythm_term(score.metres(_units(jitter, lo, hi)), true))
+    assert phase["jitter"] < 0.1 < rhythm_jitter and phase["jitter"] < rhythm_jitter / 4
+    off = score.metres(_units(off_beat, lo, hi))
+    assert float(score.phase_term(off, true, heard * 0.0)) == 0.0  # no beat heard: no profile
+    assert float(score.phase_term(off, true, _heard_beat(frames, 0.2))) == 0.0  # under PHASE_MIN_BEATS heard
+    # in the speed term, with its weight, from the heard features; a gradient reaches the draws
+    u = _units(off_beat, lo, hi).requires_grad_(True)
+    plain, _ = _score_for(dance)[0](u[:, 0], u[:, 1:], _units(dance, lo, hi))
+    with_phase, _ = score(u[:, 0], u[:, 1:], _units(dance, lo, hi), heard=heard)
+    assert float(with_phase.detach()) == pytest.approx(float(plain.detach()) + phase["off"], rel=1e-4)
+    with_phase.backward()
+    assert float(u.grad.abs().sum()) > 0
+    with pytest.raises(ValueError, match="hears beat_sin and beat_cos"):
+        FreeRunScore(score.span.numpy(), score.pose_min.numpy(), score.lo.numpy(), score.hi.numpy(), phase=1.0)

@@ -126,17 +126,20 @@ def test_a_widened_checkpoint_starts_as_the_pretrained_function(random_checkpoin
 
 
 def test_evaluate_scores_beat_alignment_against_the_songs_own_beats(dataset):
-    """A song with a lead-in and a tempo jump: evaluate's music beats are its MIDI beats (where the
-    pulse is clear), not a constant grid from t = 0."""
+    """A song with a lead-in and a tempo jump: evaluate's music beats are its MIDI beats, every one
+    inside the recording (not a constant grid from t = 0, nor only those where the pulse clarity
+    feature is high), and its half beats lie midway between neighbours on both sides of the jump."""
     from export.data.dataset import load_dataset
-    from export.evaluate.conditions import BEAT_PC_MIN, music_beats
+    from export.evaluate.conditions import music_beats
 
     out, m = dataset
     ds = load_dataset(out, progress=False)
     name = next(n for n, st in m["stimuli"].items() if st["beat"] and len(st["tempo_segments"]) > 1)
     rec = next(r for r in ds.recordings if r.stimulus == name)
-    beats = music_beats(ds, name, rec.features)
+    beats, half = music_beats(ds, name, rec.features)
     song = np.asarray(m["stimuli"][name]["beats"])
-    assert len(beats) >= 2 and np.all(np.isin(beats, song))  # (a 16 s song: the pulse is clear late)
-    idx = np.minimum(np.round(beats * FPS).astype(int), len(rec.features) - 1)
-    assert np.all(rec.features[idx, 0] >= BEAT_PC_MIN)
+    assert np.array_equal(beats, song[song < len(rec.features) / FPS]) and beats[0] > 0.0
+    assert len(half) == len(beats) - 1 and np.all((half > beats[:-1]) & (half < beats[1:]))
+    assert np.allclose(half - beats[:-1], beats[1:] - half)
+    noise = music_beats(ds, "noise", rec.features)
+    assert noise[0].size == 0 and noise[1].size == 0

@@ -119,3 +119,9 @@ def test_the_tracker_relock_floor_reads_when_a_tracker_takes_up_the_new_beat():
     assert abs(relock.phase_error(*tracker(0.0), beats)).max() < 1e-9
     assert relock.relock_s(error, change_s, end_s) == pytest.approx(lag_s, abs=0.35)
     assert relock.relock_s(relock.phase_error(*tracker(end_s), beats), change_s, end_s) is None
+    # a lock half a beat off (the off-beat) reads -0.5 / +0.5 beats and no frame within the bound
+    phase = 2 * np.pi * beat_index(beats, t)
+    bias, within = relock.phase_bias(relock.phase_error(np.sin(phase + np.pi), np.cos(phase + np.pi), beats))
+    assert abs(bias) == pytest.approx(0.5, abs=1e-6) and within == 0.0
+    assert relock.phase_bias(relock.phase_error(np.sin(phase + 0.3), np.cos(phase + 0.3), beats)) == \
+        pytest.approx((0.3 / (2 * np.pi), 1.0))
