@@ -111,8 +111,7 @@ def music_beats(dataset, stimulus: str, features: np.ndarray) -> tuple[np.ndarra
     if info.get("beats"):
         beats = np.asarray(info["beats"], dtype=float)
         beats = beats[beats < len(features) / FPS]
-        half = em.half_beats(beats)
-        return beats, half[half < len(features) / FPS]
+        return beats, em.half_beats(beats)  # midpoints of beats inside the recording lie inside it
     beats = em.beats_from_tempo(info.get("tempo_bpm") or 0.0, len(features) / FPS)
 
     def clear(times: np.ndarray) -> np.ndarray:

@@ -128,6 +128,15 @@ def free_run(model: MDRNN, x: torch.Tensor, start: int, frames: int, chunk: int 
     return anchor, drawn
 
 
+def _pearson(g: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """g, t (B, N, P) -> (the Pearson r of each row's and column's g and t over N, (B, P); t's summed
+    squared deviation over N, (B, P), for telling a part that does not vary)."""
+    g, t = g - g.mean(1, keepdim=True), t - t.mean(1, keepdim=True)
+    t_power = t.square().sum(1)
+    r = (g * t).sum(1) / (g.square().sum(1) * t_power + 1e-18).sqrt()  # + eps inside: no NaN gradient at 0
+    return r, t_power
+
+
 class FreeRunScore:
     """The free run's score against the true motion of the same frames. span, pose_min (66,) metres
     per unit and the training range's minimum; body_lo, body_hi (6,) the training set's range of
@@ -187,9 +196,7 @@ class FreeRunScore:
         a difference: it asks for the rhythm and its phase, not a copy of the dancer's amplitude
         (which a mean-squared error would shrink towards the average of the dances it might be)."""
         g, t = self.frame_speeds(gen), self.frame_speeds(true)
-        g, t = g - g.mean(1, keepdim=True), t - t.mean(1, keepdim=True)
-        t_power = t.square().sum(1)  # (B, 4)
-        r = (g * t).sum(1) / (g.square().sum(1) * t_power + 1e-18).sqrt()  # + eps inside: no NaN gradient at 0
+        r, t_power = _pearson(g, t)
         pulsing = (t_power > RHYTHM_STILL_M2PS2 * t.shape[1]).to(r.dtype)
         return ((1.0 - r) * pulsing).sum() / pulsing.sum().clamp_min(1.0)
 
@@ -216,9 +223,7 @@ class FreeRunScore:
         mass = w.sum(1)  # (B, K)
         g_prof = torch.einsum("bnk,bnp->bkp", w, g) / mass.unsqueeze(-1).clamp_min(1e-9)  # (B, K, 4)
         t_prof = torch.einsum("bnk,bnp->bkp", w, t) / mass.unsqueeze(-1).clamp_min(1e-9)
-        g_prof, t_prof = g_prof - g_prof.mean(1, keepdim=True), t_prof - t_prof.mean(1, keepdim=True)
-        t_power = t_prof.square().sum(1)  # (B, 4)
-        r = (g_prof * t_prof).sum(1) / (g_prof.square().sum(1) * t_power + 1e-18).sqrt()
+        r, t_power = _pearson(g_prof, t_prof)
         step = torch.atan2(torch.sin(angle[:, 1:] - angle[:, :-1]), torch.cos(angle[:, 1:] - angle[:, :-1]))
         heard_beats = (step.abs() * confidence[:, 1:]).sum(1) / (2 * np.pi)  # (B,) beats, confidence-weighted
         counts = ((t_power > RHYTHM_STILL_M2PS2 * PHASE_BINS) & (heard_beats >= PHASE_MIN_BEATS).unsqueeze(-1)).to(r.dtype)

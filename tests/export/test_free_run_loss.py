@@ -386,10 +386,10 @@ def test_the_rhythm_term_asks_for_the_dancers_pulse_and_phase_not_its_amplitude(
     assert float(u.grad.abs().sum()) > 0  # a gradient reaches the drawn poses
 
 
-def _heard_beat(frames: int, hz: float, confidence: float = 1.0) -> torch.Tensor:
-    """(1, frames, 2) beat_sin, beat_cos of a steady beat at hz, as the model hears it."""
+def _heard_beat(frames: int, hz: float) -> torch.Tensor:
+    """(1, frames, 2) beat_sin, beat_cos of a steady beat at hz, as the model hears it (confidence 1)."""
     t = np.arange(frames) / FPS
-    return torch.as_tensor(confidence * np.stack([np.sin(2 * np.pi * hz * t), np.cos(2 * np.pi * hz * t)], -1)[None],
+    return torch.as_tensor(np.stack([np.sin(2 * np.pi * hz * t), np.cos(2 * np.pi * hz * t)], -1)[None],
                            dtype=torch.float32)
 
 
